@@ -1,0 +1,53 @@
+# labelgen: the two commands are `make demo` and `make test`; both set up .venv on first use.
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+# The CPU wheel by default; users with CUDA pass e.g. TORCH_SPEC="torch==2.13.0 --index-url <their CUDA index>".
+TORCH_SPEC ?= torch==2.13.0
+DATASET ?= ../shared/data/MOT17-mini
+OUT ?= out/labels
+DEPTH ?= groundplane
+SEGMENTER ?= occluder
+WINDOW ?= 8
+STRIDE ?= 4
+LABEL_ARGS ?=
+PYTEST_ARGS ?=
+
+.PHONY: install test test-fast demo labels bench clean help
+
+help:
+	@echo "make demo     synthetic sequence -> shards -> soft-label error table (sets up .venv first)"
+	@echo "make test     full test suite (sets up .venv first)"
+	@echo "make labels DATASET=ROOT OUT=DIR [DEPTH=spec SEGMENTER=spec WINDOW=B STRIDE=S LABEL_ARGS=...]"
+	@echo "make bench    run the benchmarks in benchmarks/"
+	@echo "make clean    remove build outputs and demo shards (keeps .venv)"
+
+$(BIN)/labelgen: pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	# torch first and pinned, so nothing later pulls a multi-GB CUDA build by accident
+	$(BIN)/python -m pip install -q $(TORCH_SPEC)
+	$(BIN)/python -m pip install -q -e ".[dev]"
+	touch $(BIN)/labelgen
+
+install: $(BIN)/labelgen
+
+test: install
+	$(BIN)/python -m pytest $(PYTEST_ARGS)
+
+test-fast: install
+	$(BIN)/python -m pytest -m "not slow" $(PYTEST_ARGS)
+
+demo: install
+	$(BIN)/labelgen demo --out demo_out
+
+labels: install
+	$(BIN)/labelgen run $(DATASET) --out $(OUT) --depth $(DEPTH) --segmenter $(SEGMENTER) \
+		--window $(WINDOW) --stride $(STRIDE) $(LABEL_ARGS)
+
+bench: install
+	for script in benchmarks/bench_*.py; do $(BIN)/python $$script || exit 1; done
+
+clean:
+	rm -rf build *.egg-info demo_out out .pytest_cache
+	find . -name __pycache__ -not -path "./$(VENV)/*" -prune -exec rm -rf {} +

@@ -1,0 +1,272 @@
+"""The two teacher interfaces, and the records that cross them.
+
+A *depth teacher* turns a window of consecutive frames into depth maps (and optionally
+dense feature maps); a *segmenter* turns one frame and its boxes into one mask per box.
+Adapters subclass :class:`DepthTeacher` or :class:`Segmenter`, declare their options, and
+are registered by name in :mod:`teachers.registry`. Heavy dependencies (torch models,
+transformers) are imported inside ``__init__``/``load``, never at module import, so that
+listing teachers stays cheap.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Any, ClassVar, Mapping, Sequence
+
+import numpy as np
+
+from labelgen.checks import check_array
+
+
+class DepthKind(str, Enum):
+    """What a depth map's numbers mean."""
+
+    METRIC = "metric"  # metres, larger = farther
+    RELATIVE_DISPARITY = "relative_disparity"  # affine-invariant inverse depth, larger = nearer
+    PSEUDO = "pseudo"  # a monotone stand-in for depth, larger = farther, no unit
+
+    @property
+    def nearer_is_larger(self) -> bool:
+        return self is DepthKind.RELATIVE_DISPARITY
+
+    @property
+    def is_relative(self) -> bool:
+        """Relative kinds are only defined up to scale and shift, so windows get aligned."""
+        return self is DepthKind.RELATIVE_DISPARITY
+
+
+@dataclass(frozen=True)
+class Option:
+    """One ``key=value`` option of a teacher spec."""
+
+    type: type  # str, int, float, bool or Path
+    default: Any
+    help: str
+    choices: tuple[str, ...] | None = None
+
+    def parse(self, key: str, raw: str, owner: str) -> Any:
+        from labelgen.errors import ConfigError
+
+        try:
+            if self.type is bool:
+                low = raw.strip().lower()
+                if low not in ("1", "0", "true", "false", "yes", "no", "on", "off"):
+                    raise ValueError(raw)
+                value: Any = low in ("1", "true", "yes", "on")
+            elif self.type is Path:
+                value = Path(raw).expanduser()
+            else:
+                value = self.type(raw)
+        except ValueError:
+            raise ConfigError(
+                f"teacher '{owner}': option {key}={raw!r} is not a valid {self.type.__name__}"
+            ) from None
+        if self.choices is not None and value not in self.choices:
+            raise ConfigError(
+                f"teacher '{owner}': option {key}={raw!r} must be one of {', '.join(self.choices)}"
+            )
+        return value
+
+
+@dataclass
+class FeatureMap:
+    """Dense teacher features for every frame of a window.
+
+    ``data`` is (T, C, h, w) float32 or float16; ``stride`` is the network-input pixels per
+    feature cell (a float: ViT/DPT maps have strides such as 3.5 = 14 / 4).
+    """
+
+    data: np.ndarray
+    stride: float
+
+    def __post_init__(self) -> None:
+        check_array("FeatureMap.data", self.data, ("T", "C", "h", "w"), (np.float32, np.float16))
+        if not float(self.stride) > 0:
+            raise ValueError(f"FeatureMap.stride: expected a positive number, got {self.stride!r}")
+
+
+@dataclass
+class WindowInput:
+    """A window of T consecutive frames of one sequence.
+
+    ``images`` is (T, H, W, 3) uint8 RGB; ``image_paths`` and ``frames`` (gt frame numbers)
+    have T entries. ``sequence_dir`` lets file-based teachers find their per-frame files.
+    """
+
+    images: np.ndarray
+    image_paths: Sequence[Path]
+    frames: Sequence[int]
+    sequence_dir: Path
+
+    def __post_init__(self) -> None:
+        dims: dict[str, int] = {}
+        check_array("WindowInput.images", self.images, ("T", None, None, 3), np.uint8, dims)
+        if len(self.image_paths) != dims["T"] or len(self.frames) != dims["T"]:
+            raise ValueError(
+                f"WindowInput: expected {dims['T']} image_paths and frames, "
+                f"got {len(self.image_paths)} and {len(self.frames)}"
+            )
+
+
+@dataclass
+class DepthPrediction:
+    """What a depth teacher returns for a window.
+
+    ``depth`` is (T, h, w) float32 in the units of ``kind``; ``features`` maps a feature
+    name to its :class:`FeatureMap` (only the names that were asked for).
+    """
+
+    depth: np.ndarray
+    kind: DepthKind
+    features: dict[str, FeatureMap] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        dims: dict[str, int] = {}
+        check_array("DepthPrediction.depth", self.depth, ("T", None, None), np.float32, dims)
+        self.kind = DepthKind(self.kind)
+        for name, fmap in self.features.items():
+            if fmap.data.shape[0] != dims["T"]:
+                raise ValueError(
+                    f"DepthPrediction.features[{name!r}]: expected {dims['T']} frames, got {fmap.data.shape[0]}"
+                )
+
+
+@dataclass
+class SegmentRequest:
+    """One frame and its boxes, for a segmenter.
+
+    ``image`` (H, W, 3) uint8 RGB. ``boxes`` (N, 4) float32 x, y, w, h in image pixels, already
+    clipped to the image. ``regions`` (N, 4) int32 x0, y0, x1, y1: the integer pixel region of
+    each box (half-open), the grid every returned mask is cropped to. ``depth`` is the frame's
+    final depth map resized to (H, W) float32, or None; ``depth_kind`` says how to read it.
+    """
+
+    image: np.ndarray
+    boxes: np.ndarray
+    regions: np.ndarray
+    track_ids: np.ndarray
+    image_path: Path
+    sequence_dir: Path
+    depth: np.ndarray | None = None
+    depth_kind: DepthKind | None = None
+
+    def __post_init__(self) -> None:
+        dims: dict[str, int] = {}
+        check_array("SegmentRequest.image", self.image, ("H", "W", 3), np.uint8, dims)
+        check_array("SegmentRequest.boxes", self.boxes, ("N", 4), np.float32, dims)
+        check_array("SegmentRequest.regions", self.regions, ("N", 4), np.int32, dims)
+        check_array("SegmentRequest.track_ids", self.track_ids, ("N",), np.int32, dims)
+        if self.depth is not None:
+            check_array("SegmentRequest.depth", self.depth, ("H", "W"), np.float32, dims)
+
+    def __len__(self) -> int:
+        return int(self.boxes.shape[0])
+
+    def region_of(self, i: int) -> tuple[int, int, int, int]:
+        x0, y0, x1, y1 = (int(v) for v in self.regions[i])
+        return x0, y0, x1, y1
+
+
+@dataclass
+class MaskSet:
+    """One boolean mask per box, each cropped to that box's region.
+
+    ``masks[i]`` has shape (y1 - y0, x1 - x0) of ``regions[i]``. ``fallback`` (N,) bool marks
+    masks for which the segmenter used a fallback (e.g. GrabCut collapsed to an ellipse).
+    Cropping keeps memory proportional to the boxes, not to N full frames.
+    """
+
+    masks: list[np.ndarray]
+    fallback: np.ndarray
+
+    @classmethod
+    def empty_flags(cls, masks: list[np.ndarray]) -> "MaskSet":
+        return cls(masks=masks, fallback=np.zeros(len(masks), dtype=bool))
+
+    def check_against(self, request: SegmentRequest) -> None:
+        check_array("MaskSet.fallback", self.fallback, (len(request),), np.bool_)
+        if len(self.masks) != len(request):
+            raise ValueError(f"MaskSet: expected {len(request)} masks, got {len(self.masks)}")
+        for i, mask in enumerate(self.masks):
+            x0, y0, x1, y1 = request.region_of(i)
+            check_array(f"MaskSet.masks[{i}]", mask, (y1 - y0, x1 - x0), np.bool_)
+
+
+class Teacher:
+    """What both interfaces share: a name, options, provenance."""
+
+    name: ClassVar[str] = ""
+    description: ClassVar[str] = ""
+    stand_in: ClassVar[bool] = False  # True for CPU stand-ins that are not the paper's models
+    options: ClassVar[Mapping[str, Option]] = {}
+
+    def __init__(self, device: str = "cpu", **options: Any) -> None:
+        self.device = device
+        self.config = dict(options)
+
+    def provenance(self) -> dict[str, Any]:
+        """JSON-able record of what produced the labels (stored in the shard)."""
+        config = {k: (str(v) if isinstance(v, Path) else v) for k, v in self.config.items()}
+        record: dict[str, Any] = {"name": self.name, "stand_in": self.stand_in, "options": config}
+        hashes = self.checkpoint_hashes()
+        if hashes:
+            record["checkpoints"] = hashes
+        return record
+
+    def checkpoint_hashes(self) -> dict[str, str]:
+        """SHA-256 of each checkpoint file this teacher loaded, by path."""
+        return {}
+
+
+class DepthTeacher(Teacher):
+    """Window of frames in, depth maps (and optional feature maps) out."""
+
+    kind: DepthKind = DepthKind.PSEUDO
+    max_window: int = 10_000  # the largest window (T) one call accepts
+    feature_strides: ClassVar[Mapping[str, float]] = {}  # features this teacher can return, with strides
+    # A teacher that keeps its own cross-window state (e.g. VDA's official long-video mode)
+    # returns every window already on one consistent scale: the engine then fits no scale and
+    # shift, and for a frame covered by several windows keeps the latest window's value.
+    aligns_windows: bool = False
+    # (window, stride) the teacher insists on, or None. With aligns_windows the engine then steps
+    # windows at 0, S, 2S, ... and pads the last one by repeating the last frame.
+    required_window: tuple[int, int] | None = None
+
+    def available_features(self) -> Mapping[str, float]:
+        return self.feature_strides
+
+    def start_sequence(self) -> None:
+        """Reset any per-sequence state; called before the first window of each sequence."""
+
+    def predict(self, window: WindowInput, features: Sequence[str] = ()) -> DepthPrediction:
+        raise NotImplementedError
+
+
+class Segmenter(Teacher):
+    """One frame and its boxes in, one mask per box out."""
+
+    uses_depth: ClassVar[bool] = False  # True if segment() reads request.depth
+
+    def segment(self, request: SegmentRequest) -> MaskSet:
+        raise NotImplementedError
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    """Hex SHA-256 of a file, read in chunks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        while block := handle.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def sha256_dir(path: Path) -> str:
+    """One SHA-256 over a model directory: relative names and contents of its files, sorted."""
+    digest = hashlib.sha256()
+    for file in sorted(p for p in Path(path).rglob("*") if p.is_file()):
+        digest.update(str(file.relative_to(path)).encode())
+        digest.update(bytes.fromhex(sha256_file(file)))
+    return digest.hexdigest()
