@@ -1,0 +1,211 @@
+"""Per-instance soft depth labels (Eq. 4 of DepTR-MOT): depth averaged over the instance mask.
+
+All on the image grid: the frame's depth map is resized to image resolution (bilinear) and
+every mask is a boolean crop of its box's pixel region (so a mask never leaves its box).
+
+Overlaps: a pixel claimed by several masks belongs only to the nearest of those instances,
+nearer meaning a smaller median depth (or a larger median disparity) over the instance's own
+mask. ``keep_overlaps=True`` turns this off.
+
+Histogram: ``depth_hist`` is the instance's depth distribution over 10 equal bins spanning
+the sequence's normalisation range [depth_norm_low, depth_norm_high] (values beyond it fall in
+the end bins), in the direction "near -> far" for every depth kind. The range is known only
+when the sequence is done, so each instance keeps ``QUANTILES`` quantiles of its depth and the
+histogram is read off their piecewise-linear CDF at the end (error below 1 / (QUANTILES - 1)).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from labelgen.checks import check_array
+from teachers.base import DepthKind, MaskSet
+
+HIST_BINS = 10
+QUANTILES = 65  # 0, 1/64, ..., 1
+
+FLAG_EMPTY_MASK = 1 << 0  # no mask pixel left: label is the median depth over the box
+FLAG_SEGMENTER_FALLBACK = 1 << 1  # the segmenter used its fallback (e.g. GrabCut -> ellipse)
+FLAG_CLIPPED = 1 << 2  # the gt box was clipped to the image
+FLAG_NAMES = {FLAG_EMPTY_MASK: "empty_mask", FLAG_SEGMENTER_FALLBACK: "segmenter_fallback", FLAG_CLIPPED: "clipped"}
+
+NORM_PERCENTILES = (2.0, 98.0)
+
+
+@dataclass
+class InstanceLabels:
+    """Labels of N instances of one frame; all arrays have N rows.
+
+    ``depth`` and ``depth_median`` (N,) float32 in the teacher's units; ``mask_pixels`` (N,)
+    int32; ``quantiles`` (N, QUANTILES) float32 of the pixels the label used; ``flags`` (N,) uint8.
+    """
+
+    depth: np.ndarray
+    depth_median: np.ndarray
+    mask_pixels: np.ndarray
+    quantiles: np.ndarray
+    flags: np.ndarray
+
+    def __post_init__(self) -> None:
+        dims: dict[str, int] = {}
+        check_array("InstanceLabels.depth", self.depth, ("N",), np.float32, dims)
+        check_array("InstanceLabels.depth_median", self.depth_median, ("N",), np.float32, dims)
+        check_array("InstanceLabels.mask_pixels", self.mask_pixels, ("N",), np.int32, dims)
+        check_array("InstanceLabels.quantiles", self.quantiles, ("N", QUANTILES), np.float32, dims)
+        check_array("InstanceLabels.flags", self.flags, ("N",), np.uint8, dims)
+
+
+def resize_depth(depth: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(h, w) float32 -> (height, width) float32, bilinear; unchanged if already that size."""
+    if depth.shape == (height, width):
+        return depth.astype(np.float32, copy=False)
+    return cv2.resize(depth.astype(np.float32, copy=False), (width, height), interpolation=cv2.INTER_LINEAR)
+
+
+def valid_depth(values: np.ndarray, kind: DepthKind) -> np.ndarray:
+    """Which depth values count: finite, and positive for metric depth (0 = no sensor reading)."""
+    ok = np.isfinite(values)
+    if kind is DepthKind.METRIC:
+        ok &= values > 0
+    return ok
+
+
+def resolve_overlaps(
+    masks: list[np.ndarray], regions: np.ndarray, nearness: np.ndarray, shape: tuple[int, int]
+) -> list[np.ndarray]:
+    """Give each contested pixel only to the nearest instance claiming it.
+
+    ``nearness`` (N,): larger = nearer (NaN = unknown, treated as farthest). Ties keep the
+    instance listed first.
+    """
+    n = len(masks)
+    if n < 2:
+        return masks
+    owner = np.full(shape, -1, dtype=np.int32)
+    key = np.where(np.isfinite(nearness), nearness, -np.inf)
+    # Paint farthest first so that nearer instances overwrite; stable order breaks ties.
+    order = np.lexsort((-np.arange(n), key))
+    for i in order:
+        x0, y0, x1, y1 = (int(v) for v in regions[i])
+        view = owner[y0:y1, x0:x1]
+        view[masks[i]] = i
+    resolved = []
+    for i in range(n):
+        x0, y0, x1, y1 = (int(v) for v in regions[i])
+        resolved.append(masks[i] & (owner[y0:y1, x0:x1] == i))
+    return resolved
+
+
+def compute_labels(
+    depth: np.ndarray,
+    kind: DepthKind,
+    regions: np.ndarray,
+    masks: MaskSet,
+    clipped: np.ndarray,
+    keep_overlaps: bool = False,
+) -> InstanceLabels:
+    """Soft labels of one frame.
+
+    ``depth`` (H, W) float32 on the image grid; ``regions`` (N, 4) int32 x0, y0, x1, y1;
+    ``masks`` cropped to the regions; ``clipped`` (N,) bool.
+    """
+    n = regions.shape[0]
+    crops = [depth[y0:y1, x0:x1] for x0, y0, x1, y1 in regions.tolist()]
+    own = [m & valid_depth(c, kind) for m, c in zip(masks.masks, crops)]
+    if not keep_overlaps and n > 1:
+        medians = np.array([np.median(c[m]) if m.any() else np.nan for m, c in zip(own, crops)])
+        nearness = medians if kind.nearer_is_larger else -medians
+        own = resolve_overlaps(own, regions, nearness, depth.shape)
+    out_depth = np.zeros(n, np.float32)
+    out_median = np.zeros(n, np.float32)
+    out_pixels = np.zeros(n, np.int32)
+    out_q = np.zeros((n, QUANTILES), np.float32)
+    flags = np.zeros(n, np.uint8)
+    flags[masks.fallback] |= FLAG_SEGMENTER_FALLBACK
+    flags[clipped] |= FLAG_CLIPPED
+    probs = np.linspace(0.0, 1.0, QUANTILES)
+    for i in range(n):
+        values = crops[i][own[i]]
+        out_pixels[i] = values.size
+        if values.size:
+            out_depth[i] = values.mean(dtype=np.float64)
+            out_median[i] = np.median(values)
+        else:
+            flags[i] |= FLAG_EMPTY_MASK
+            values = crops[i][valid_depth(crops[i], kind)]
+            if values.size == 0:  # no valid depth in the whole box
+                out_depth[i] = out_median[i] = np.nan
+                out_q[i] = np.nan
+                continue
+            out_depth[i] = out_median[i] = np.median(values)
+        out_q[i] = np.quantile(values, probs)
+    return InstanceLabels(out_depth, out_median, out_pixels, out_q, flags)
+
+
+def histograms(quantiles: np.ndarray, low: float, high: float, kind: DepthKind) -> np.ndarray:
+    """(N, QUANTILES) quantiles -> (N, HIST_BINS) float32 normalised histograms over [low, high].
+
+    Bins run near -> far: for disparity (larger = nearer) the first bin is the largest values.
+    Rows without valid depth are all zero.
+    """
+    n = quantiles.shape[0]
+    out = np.zeros((n, HIST_BINS), np.float32)
+    if n == 0 or not high > low:
+        return out
+    norm = (quantiles.astype(np.float64) - low) / (high - low)
+    if kind.nearer_is_larger:
+        norm = 1.0 - norm[:, ::-1]
+    norm = np.clip(norm, 0.0, 1.0)
+    probs = np.linspace(0.0, 1.0, QUANTILES)
+    edges = np.linspace(0.0, 1.0, HIST_BINS + 1)[1:-1]
+    for i in range(n):
+        q = norm[i]
+        if not np.all(np.isfinite(q)):
+            continue
+        # CDF at each inner edge: the fraction of values below it, interpolated between quantiles.
+        cdf = np.array([_cdf_at(q, probs, e) for e in edges])
+        out[i] = np.diff(np.concatenate([[0.0], cdf, [1.0]]))
+    return out
+
+
+def _cdf_at(q: np.ndarray, probs: np.ndarray, x: float) -> float:
+    if x < q[0]:
+        return 0.0
+    if x >= q[-1]:
+        return 1.0
+    hi = int(np.searchsorted(q, x, side="right"))  # q[hi-1] <= x < q[hi]
+    lo = hi - 1
+    width = q[hi] - q[lo]
+    frac = 0.0 if width <= 0 else (x - q[lo]) / width
+    return float(probs[lo] + frac * (probs[hi] - probs[lo]))
+
+
+def norm_sample(depth: np.ndarray, kind: DepthKind, grid: int = 64) -> np.ndarray:
+    """Up to grid x grid valid depth values on a regular grid: the sample for normalisation."""
+    h, w = depth.shape
+    ys = np.linspace(0, h - 1, min(grid, h)).astype(int)
+    xs = np.linspace(0, w - 1, min(grid, w)).astype(int)
+    sample = depth[np.ix_(ys, xs)].ravel()
+    return sample[valid_depth(sample, kind)].astype(np.float32)
+
+
+def norm_constants(samples: list[np.ndarray]) -> tuple[float, float]:
+    """Robust (low, high) = percentiles NORM_PERCENTILES of the pooled samples (NaN if none)."""
+    pooled = np.concatenate(samples) if samples else np.zeros(0, np.float32)
+    if pooled.size == 0:
+        return float("nan"), float("nan")
+    low, high = np.percentile(pooled, NORM_PERCENTILES)
+    return float(low), float(high)
+
+
+def normalise(depth: np.ndarray, low: float, high: float, kind: DepthKind) -> np.ndarray:
+    """Labels mapped to [0, 1] (0 = near, 1 = far for every kind), clipped: the paper's eta."""
+    if not high > low:
+        return np.full_like(depth, np.nan, dtype=np.float32)
+    norm = (depth.astype(np.float64) - low) / (high - low)
+    if kind.nearer_is_larger:
+        norm = 1.0 - norm
+    return np.clip(norm, 0.0, 1.0).astype(np.float32)

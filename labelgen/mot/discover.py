@@ -1,0 +1,75 @@
+"""Finding sequences: a dataset root with split folders, one split folder, or one sequence."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from labelgen.errors import DataError
+from labelgen.mot.sequence import SPLITS
+
+
+def _is_sequence_dir(path: Path) -> bool:
+    return (path / "seqinfo.ini").is_file()
+
+
+def _looks_like_sequence(path: Path) -> bool:
+    """A folder meant as a sequence even if broken: has seqinfo.ini, img1/ or gt/."""
+    return _is_sequence_dir(path) or (path / "img1").is_dir() or (path / "gt").is_dir()
+
+
+def read_seqmap(path: Path) -> list[str]:
+    """TrackEval seqmap: a header line ``name``, then one sequence name per line."""
+    path = Path(path)
+    try:
+        lines = path.read_text(encoding="utf-8-sig").splitlines()
+    except OSError as exc:
+        raise DataError(f"cannot read seqmap: {exc.strerror or exc}", path) from None
+    if not lines or lines[0].strip().lower() != "name":
+        raise DataError("a seqmap starts with the header line 'name'", path, 1)
+    return [line.strip() for line in lines[1:] if line.strip()]
+
+
+def discover(
+    root: Path, seqmap: Path | None = None, sequences: list[str] | None = None
+) -> list[Path]:
+    """Sequence folders under ``root``, sorted by split then name, optionally restricted.
+
+    ``seqmap`` and ``sequences`` both restrict the list; a name that matches no folder is an
+    error (naming the seqmap file and line when it came from one).
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError("dataset root does not exist or is not a folder", root)
+    if _is_sequence_dir(root):
+        found = [root]
+    else:
+        candidates: list[Path] = []
+        split_dirs = [root / s for s in SPLITS if (root / s).is_dir()]
+        for folder in split_dirs or [root]:
+            candidates += sorted(p for p in folder.iterdir() if p.is_dir() and _looks_like_sequence(p))
+        if not candidates:
+            raise DataError(
+                "no sequences found: expected a sequence folder (with seqinfo.ini), a split folder of "
+                "sequences, or a dataset root with train/, val/ or test/",
+                root,
+            )
+        found = candidates
+    wanted: list[tuple[str, Path | None, int | None]] = []
+    if seqmap is not None:
+        names = read_seqmap(seqmap)
+        wanted += [(name, Path(seqmap), i + 2) for i, name in enumerate(names)]
+    if sequences:
+        wanted += [(name, None, None) for name in sequences]
+    if not wanted:
+        return found
+    by_name: dict[str, list[Path]] = {}
+    for path in found:
+        by_name.setdefault(path.name, []).append(path)
+    selected: list[Path] = []
+    for name, source, line in wanted:
+        if name not in by_name:
+            if source is not None:
+                raise DataError(f"sequence {name!r} not found under {root}", source, line)
+            raise DataError(f"sequence {name!r} (from --sequences) not found", root)
+        selected += [p for p in by_name[name] if p not in selected]
+    return selected

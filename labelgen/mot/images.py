@@ -1,0 +1,48 @@
+"""Image decoding that fails loudly: a truncated or corrupt file is an error naming it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from labelgen.errors import DataError
+
+JPEG_SOI = b"\xff\xd8"
+JPEG_EOI = b"\xff\xd9"
+
+
+def load_rgb(path: Path, expected_size: tuple[int, int] | None = None) -> np.ndarray:
+    """Decode ``path`` to (H, W, 3) uint8 RGB.
+
+    ``expected_size`` is (width, height) from ``seqinfo.ini``; a different size is an error,
+    since every box and label would be on the wrong grid.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise DataError(f"cannot read image: {exc.strerror or exc}", path) from None
+    if path.suffix.lower() in (".jpg", ".jpeg"):
+        if not data.startswith(JPEG_SOI):
+            raise DataError("corrupt JPEG: no start-of-image marker", path)
+        # OpenCV decodes a truncated JPEG into a grey-filled image with only a warning on stderr.
+        if JPEG_EOI not in data[-64:]:
+            raise DataError("truncated JPEG: no end-of-image marker", path)
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        raise DataError("cannot decode image (corrupt or unsupported format)", path)
+    if expected_size is not None:
+        width, height = expected_size
+        if image.shape[1] != width or image.shape[0] != height:
+            raise DataError(
+                f"image is {image.shape[1]}x{image.shape[0]} but seqinfo.ini says {width}x{height}", path
+            )
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def image_size(path: Path) -> tuple[int, int]:
+    """(width, height) of an image, decoding it."""
+    image = load_rgb(path)
+    return image.shape[1], image.shape[0]

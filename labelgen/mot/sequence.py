@@ -1,0 +1,257 @@
+"""One MOT sequence on disk: its metadata, its images, and its filtered gt boxes per frame.
+
+Frame numbering rule: gt frame numbers are 1-based. When the image names are numbers whose
+smallest is 1 (MOT17 ``000001.jpg``, DanceTrack ``00000001.jpg``) a frame's number is its
+image's number, so a gap in the images stays a gap. Otherwise (QuadTrack-style names that
+start at ``000000.jpg``, or non-numeric names) gt frame k is the k-th image of the sorted
+image directory.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from labelgen.errors import DataError
+from labelgen.mot.boxes import Boxes, BoxFilter, DropCounts, MOT_CLASSES
+from labelgen.mot.gt import GtTable, read_gt
+from labelgen.mot.images import load_rgb
+from labelgen.mot.seqinfo import SeqInfo, read_seqinfo
+
+SPLITS = ("train", "val", "test")
+
+
+@dataclass
+class Frame:
+    """One frame on disk. The image is decoded only by :meth:`load_image`."""
+
+    index: int  # 0-based position among the sequence's images
+    frame: int  # gt frame number (1-based)
+    image_path: Path
+    boxes: Boxes
+    size: tuple[int, int]  # (width, height) from seqinfo.ini
+
+    def load_image(self) -> np.ndarray:
+        """(H, W, 3) uint8 RGB; an unreadable, corrupt or wrongly sized image is a DataError."""
+        return load_rgb(self.image_path, self.size)
+
+
+@dataclass
+class Problem:
+    """A data problem that leaves the sequence usable; ``--strict`` turns it into an error."""
+
+    message: str
+    path: Path  # the file at fault
+    line: int | None = None  # 1-based line of the first occurrence, if any
+    count: int = 1
+
+    def __str__(self) -> str:
+        where = f"{self.path}:{self.line}" if self.line is not None else str(self.path)
+        times = f" ({self.count} rows)" if self.count > 1 else ""
+        return f"{where}: {self.message}{times}"
+
+    def as_error(self) -> DataError:
+        return DataError(self.message + " (--strict)", self.path, self.line)
+
+
+@dataclass
+class Sequence:
+    """A sequence folder with ``seqinfo.ini``, images and (except test splits) ``gt/gt.txt``."""
+
+    path: Path
+    info: SeqInfo
+    split: str
+    image_paths: list[Path]
+    frame_numbers: np.ndarray  # (F,) int64, gt frame number of each image
+    numbering: str  # "name" or "position", see the module docstring
+    box_filter: BoxFilter
+    gt_path: Path | None
+    rows_total: int = 0
+    rows_kept: int = 0
+    drops: DropCounts = field(default_factory=DropCounts)
+    problems: list[Problem] = field(default_factory=list)
+    classes_seen: dict[int, int] = field(default_factory=dict)  # all gt rows, before filters
+    classes_kept: dict[int, int] = field(default_factory=dict)
+    _boxes: dict[int, Boxes] = field(default_factory=dict, repr=False)
+
+    @property
+    def name(self) -> str:
+        return self.info.name or self.path.name
+
+    @property
+    def has_gt(self) -> bool:
+        return self.gt_path is not None
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.image_paths)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.info.width, self.info.height
+
+    @classmethod
+    def open(cls, path: Path, box_filter: BoxFilter = BoxFilter(), strict: bool = False) -> "Sequence":
+        """Read metadata and gt of the sequence folder ``path`` (no image is decoded)."""
+        path = Path(path)
+        info = read_seqinfo(path / "seqinfo.ini")
+        image_dir = path / info.im_dir
+        if not image_dir.is_dir():
+            raise DataError(f"image directory {info.im_dir!r} named in seqinfo.ini does not exist", info.path)
+        images = sorted(p for p in image_dir.iterdir() if p.suffix.lower() == info.im_ext.lower() and p.is_file())
+        if not images:
+            raise DataError(f"no {info.im_ext} images", image_dir)
+        numbers, numbering = _frame_numbers(images)
+        gt_path = path / "gt" / "gt.txt"
+        split = path.parent.name if path.parent.name in SPLITS else ""
+        seq = cls(
+            path=path,
+            info=info,
+            split=split,
+            image_paths=images,
+            frame_numbers=numbers,
+            numbering=numbering,
+            box_filter=box_filter,
+            gt_path=gt_path if gt_path.is_file() else None,
+        )
+        if len(images) < info.seq_length:
+            seq._problem(
+                f"seqLength={info.seq_length} but only {len(images)} images in {info.im_dir}/ "
+                f"(processing the {len(images)} that exist)",
+                info.path,
+            )
+        elif len(images) > info.seq_length:
+            seq._problem(
+                f"seqLength={info.seq_length} but {len(images)} images in {info.im_dir}/ "
+                f"(processing the first {info.seq_length})",
+                info.path,
+            )
+            seq.image_paths = images[: info.seq_length]
+            seq.frame_numbers = numbers[: info.seq_length]
+        if seq.gt_path is not None:
+            seq._load_boxes(read_gt(seq.gt_path))
+        if strict and seq.problems:
+            raise seq.problems[0].as_error()
+        return seq
+
+    def _problem(self, message: str, path: Path, line: int | None = None, count: int = 1) -> None:
+        self.problems.append(Problem(message, Path(path), line, count))
+
+    def _load_boxes(self, gt: GtTable) -> None:
+        width, height = self.size
+        self.rows_total = len(gt)
+        if len(gt) == 0:
+            self._problem("gt file is empty: no boxes, so no labels for this sequence", gt.path)
+            return
+        for c, n in zip(*np.unique(gt.cls, return_counts=True)):
+            self.classes_seen[int(c)] = int(n)
+        keep = np.ones(len(gt), bool)
+
+        def drop(mask: np.ndarray, reason: str, problem: str | None = None) -> None:
+            hit = mask & keep
+            count = int(hit.sum())
+            if count:
+                self.drops.add(reason, count)
+                if problem is not None:
+                    self._problem(problem, gt.path, int(gt.line[np.flatnonzero(hit)[0]]), count)
+                keep[hit] = False
+
+        w, h = gt.xywh[:, 2], gt.xywh[:, 3]
+        drop((w < 0) | (h < 0), "negative size", "negative box width or height, row dropped")
+        drop(gt.frame < 1, "frame < 1", "frame number < 1 (gt frames are 1-based), row dropped")
+        on_disk = np.isin(gt.frame, self.frame_numbers)
+        last = int(self.frame_numbers.max())
+        drop(
+            ~on_disk,
+            "no image for frame",
+            f"frame number has no image (images cover frames up to {last}), row dropped",
+        )
+        # Duplicated (frame, track id): keep the first occurrence, drop the rest.
+        key = gt.frame * (1 << 32) + gt.track_id
+        order = np.argsort(key, kind="stable")
+        dup = np.zeros(len(gt), bool)
+        dup[order[1:]] = key[order[1:]] == key[order[:-1]]
+        drop(dup, "duplicate (frame, id)", "duplicate (frame, track id), later row dropped")
+
+        flt = self.box_filter
+        if not flt.keep_ignored:
+            drop(gt.flag == 0, "ignore flag")
+        if flt.classes is not None:
+            drop(~np.isin(gt.cls, list(flt.classes)), "class filter")
+        drop(gt.visibility < flt.min_visibility, "visibility")
+
+        x0 = np.clip(gt.xywh[:, 0], 0, width)
+        y0 = np.clip(gt.xywh[:, 1], 0, height)
+        x1 = np.clip(gt.xywh[:, 0] + w, 0, width)
+        y1 = np.clip(gt.xywh[:, 1] + h, 0, height)
+        drop((x1 <= x0) | (y1 <= y0), "outside image or zero area")
+        if flt.min_size > 0:
+            drop(((x1 - x0) < flt.min_size) | ((y1 - y0) < flt.min_size), "too small")
+
+        clipped = (x0 != gt.xywh[:, 0]) | (y0 != gt.xywh[:, 1]) | (x1 != gt.xywh[:, 0] + w) | (y1 != gt.xywh[:, 1] + h)
+        rows = np.flatnonzero(keep)
+        self.rows_kept = int(rows.size)
+        for c, n in zip(*np.unique(gt.cls[rows], return_counts=True)):
+            self.classes_kept[int(c)] = int(n)
+        rows = rows[np.lexsort((gt.track_id[rows], gt.frame[rows]))]
+        frames = gt.frame[rows]
+        starts = np.flatnonzero(np.r_[True, frames[1:] != frames[:-1]]) if rows.size else np.zeros(0, int)
+        ends = np.r_[starts[1:], rows.size]
+        for start, end in zip(starts, ends):
+            sel = rows[start:end]
+            self._boxes[int(frames[start])] = Boxes(
+                track_id=gt.track_id[sel].astype(np.int32),
+                xywh=np.stack([x0[sel], y0[sel], x1[sel] - x0[sel], y1[sel] - y0[sel]], 1).astype(np.float32),
+                cls=gt.cls[sel].astype(np.int32),
+                visibility=gt.visibility[sel].astype(np.float32),
+                clipped=clipped[sel],
+            )
+
+    def boxes(self, frame: int) -> Boxes:
+        """The kept boxes of gt frame ``frame``, sorted by track id (empty if none)."""
+        return self._boxes.get(int(frame)) or Boxes.empty()
+
+    def frame_at(self, index: int) -> Frame:
+        number = int(self.frame_numbers[index])
+        return Frame(index, number, self.image_paths[index], self.boxes(number), self.size)
+
+    def frames(self) -> Iterator[Frame]:
+        """Every frame on disk in order; images are decoded lazily, one at a time."""
+        for index in range(self.num_frames):
+            yield self.frame_at(index)
+
+    def summary(self) -> dict:
+        """Counts for ``labelgen datasets`` (and the run log)."""
+        return {
+            "name": self.name,
+            "path": str(self.path),
+            "split": self.split,
+            "frames_on_disk": self.num_frames,
+            "seq_length": self.info.seq_length,
+            "size": f"{self.info.width}x{self.info.height}",
+            "frame_rate": self.info.frame_rate,
+            "numbering": self.numbering,
+            "has_gt": self.has_gt,
+            "rows_total": self.rows_total,
+            "rows_kept": self.rows_kept,
+            "dropped": dict(self.drops.counts),
+            "classes_seen": {MOT_CLASSES.get(c, str(c)) + f" ({c})": n for c, n in sorted(self.classes_seen.items())},
+            "classes_kept": {MOT_CLASSES.get(c, str(c)) + f" ({c})": n for c, n in sorted(self.classes_kept.items())},
+            "frames_with_boxes": len(self._boxes),
+            "problems": [str(p) for p in self.problems],
+        }
+
+
+def _frame_numbers(images: list[Path]) -> tuple[np.ndarray, str]:
+    stems = [p.stem for p in images]
+    if all(s.isdigit() for s in stems):
+        numbers = np.array([int(s) for s in stems], dtype=np.int64)
+        if numbers.min() == 1 and np.unique(numbers).size == numbers.size:
+            order = np.argsort(numbers, kind="stable")
+            if np.any(order != np.arange(len(images))):  # names of unequal width sort wrongly as text
+                raise DataError("image names are numbers of unequal width; rename with zero padding", images[0].parent)
+            return numbers, "name"
+    return np.arange(1, len(images) + 1, dtype=np.int64), "position"

@@ -1,0 +1,316 @@
+"""The label job: sequence -> windows -> depth teacher -> segmenter -> labels -> shard.
+
+``run_dataset`` is what ``labelgen run`` calls; ``label_sequence`` does one sequence and is
+handy from a notebook.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import h5py
+import numpy as np
+
+from labelgen.errors import ConfigError, LabelgenError
+from labelgen.labels import FLAG_EMPTY_MASK, FLAG_SEGMENTER_FALLBACK, compute_labels, norm_constants, norm_sample, resize_depth
+from labelgen.mot import BoxFilter, Sequence, discover
+from labelgen.shard.writer import COMPRESSIONS, ShardWriter
+from labelgen.windows import FrameCache, Stitcher, plan_windows
+from schemas import CURRENT_VERSION
+from teachers import registry
+from teachers.base import DepthTeacher, SegmentRequest, Segmenter, WindowInput
+
+log = logging.getLogger("labelgen")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that decides a shard's content (hashed into ``config_hash``)."""
+
+    depth: str = "groundplane"
+    segmenter: str = "occluder"
+    window: int = 8
+    stride: int = 4
+    features: tuple[str, ...] = ()
+    save_depth: bool = False
+    keep_overlaps: bool = False
+    compression: str = "gzip"
+    box_filter: BoxFilter = field(default_factory=BoxFilter)
+
+    def __post_init__(self) -> None:
+        if self.compression not in COMPRESSIONS:
+            raise ConfigError(f"unknown compression {self.compression!r}; choose from {', '.join(COMPRESSIONS)}")
+
+    def config_hash(self) -> str:
+        """Stable SHA-256 over the typed, defaulted teacher options and the run settings."""
+        depth_cls, depth_opts = registry.resolve(registry.DEPTH, self.depth)
+        seg_cls, seg_opts = registry.resolve(registry.SEGMENTER, self.segmenter)
+        payload = {
+            "schema_version": CURRENT_VERSION,
+            "depth": [depth_cls.name, {k: str(v) for k, v in depth_opts.items()}],
+            "segmenter": [seg_cls.name, {k: str(v) for k, v in seg_opts.items()}],
+            "window": self.window,
+            "stride": self.stride,
+            "features": list(self.features),
+            "save_depth": self.save_depth,
+            "keep_overlaps": self.keep_overlaps,
+            "compression": self.compression,
+            "box_filter": self.box_filter.describe(),
+        }
+        return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+
+@dataclass
+class SequenceResult:
+    name: str
+    status: str  # "done", "skipped", "failed"
+    reason: str = ""
+    path: Path | None = None
+    frames: int = 0
+    instances: int = 0
+    flagged: int = 0  # empty-mask or segmenter-fallback instances
+    seconds: float = 0.0
+
+
+@dataclass
+class RunSummary:
+    results: list[SequenceResult] = field(default_factory=list)
+
+    def count(self, status: str) -> int:
+        return sum(r.status == status for r in self.results)
+
+    @property
+    def instances(self) -> int:
+        return sum(r.instances for r in self.results)
+
+    @property
+    def flagged(self) -> int:
+        return sum(r.flagged for r in self.results)
+
+    @property
+    def frames(self) -> int:
+        return sum(r.frames for r in self.results)
+
+
+def dataset_label(seq: Sequence) -> str:
+    root = seq.path.parent.parent if seq.split else seq.path.parent
+    return f"{root.name}/{seq.split}" if seq.split else root.name
+
+
+def shard_is_current(path: Path, config_hash: str) -> bool:
+    """A complete shard under ``path`` written with the same configuration."""
+    if not path.is_file():
+        return False
+    try:
+        with h5py.File(path, "r") as f:
+            return f.attrs.get("config_hash") == config_hash and "instances" in f
+    except OSError:
+        return False
+
+
+def check_window(teacher: DepthTeacher, window: int, stride: int) -> tuple[int, int, str]:
+    """The (window, stride, policy) to run with, or a ConfigError."""
+    if teacher.required_window is not None:
+        need = tuple(teacher.required_window)
+        if (window, stride) != need:
+            raise ConfigError(
+                f"depth teacher '{teacher.name}' in this mode runs windows of {need[0]} with stride {need[1]}; "
+                f"got --window {window} --stride {stride}"
+            )
+        return window, stride, "pad" if teacher.aligns_windows else "cover"
+    if window > teacher.max_window:
+        raise ConfigError(
+            f"--window {window} is longer than depth teacher '{teacher.name}' accepts (at most {teacher.max_window} frames)"
+        )
+    return window, stride, "cover"
+
+
+def label_sequence(
+    seq: Sequence,
+    depth_teacher: DepthTeacher,
+    segmenter: Segmenter,
+    config: RunConfig,
+    out_path: Path,
+    config_hash: str = "",
+    on_frame: Callable[[], None] | None = None,
+) -> SequenceResult:
+    """Label every frame of ``seq`` and write the shard ``out_path`` (temp file, then rename)."""
+    started = time.perf_counter()
+    window, stride, policy = check_window(depth_teacher, config.window, config.stride)
+    offered = depth_teacher.available_features()
+    unknown = [f for f in config.features if f not in offered]
+    if unknown:
+        raise ConfigError(
+            f"depth teacher '{depth_teacher.name}' offers no feature {', '.join(unknown)}; "
+            f"it offers: {', '.join(offered) or 'none'}"
+        )
+    windows = plan_windows(seq.num_frames, window, stride, policy)
+    width, height = seq.size
+    cache = FrameCache(lambda i: seq.frame_at(i).load_image(), capacity=window + 1)
+    stitcher = Stitcher(depth_teacher.kind, teacher_aligns=depth_teacher.aligns_windows)
+    samples: list[np.ndarray] = []
+    instances = flagged = 0
+    depth_teacher.start_sequence()
+    with ShardWriter(out_path, seq.num_frames, config.compression) as writer:
+        for win in windows:
+            images = np.stack([cache.get(i) for i in win.indices])
+            frames = [seq.frame_at(i) for i in win.indices]
+            prediction = depth_teacher.predict(
+                WindowInput(images, [f.image_path for f in frames], [f.frame for f in frames], seq.path),
+                config.features,
+            )
+            if prediction.kind != depth_teacher.kind:
+                raise LabelgenError(f"depth teacher '{depth_teacher.name}' returned kind {prediction.kind.value}, declared {depth_teacher.kind.value}")
+            for final in stitcher.add(win, prediction):
+                frame = seq.frame_at(final.index)
+                full = resize_depth(final.depth, width, height)
+                samples.append(norm_sample(final.depth, depth_teacher.kind))
+                boxes = frame.boxes
+                regions = boxes.regions(width, height)
+                request = SegmentRequest(
+                    image=cache.get(final.index),
+                    boxes=boxes.xywh,
+                    regions=regions,
+                    track_ids=boxes.track_id,
+                    image_path=frame.image_path,
+                    sequence_dir=seq.path,
+                    depth=full if segmenter.uses_depth else None,
+                    depth_kind=depth_teacher.kind,
+                )
+                masks = segmenter.segment(request) if len(boxes) else None
+                if masks is not None:
+                    masks.check_against(request)
+                    labels = compute_labels(full, depth_teacher.kind, regions, masks, boxes.clipped, config.keep_overlaps)
+                else:
+                    labels = compute_labels(full, depth_teacher.kind, regions, _no_masks(), boxes.clipped)
+                instances += len(boxes)
+                flagged += int(np.count_nonzero(labels.flags & (FLAG_EMPTY_MASK | FLAG_SEGMENTER_FALLBACK)))
+                features = {
+                    name: (final.features[name], offered[name]) for name in config.features
+                }
+                writer.add_frame(
+                    frame.frame,
+                    str(frame.image_path.relative_to(seq.path)),
+                    boxes,
+                    labels,
+                    depth=final.depth if config.save_depth else None,
+                    features=features,
+                )
+                if on_frame is not None:
+                    on_frame()
+        teachers_record = {"depth": depth_teacher.provenance(), "segmenter": segmenter.provenance()}
+        from labelgen import __version__
+
+        writer.finish(
+            {
+                "sequence": seq.name,
+                "dataset": dataset_label(seq),
+                "window": window,
+                "stride": stride,
+                "window_scale": np.asarray(stitcher.scales, np.float64),
+                "window_shift": np.asarray(stitcher.shifts, np.float64),
+                "image_size": np.asarray([width, height], np.int64),
+                "teachers": teachers_record,
+                "labelgen_version": __version__,
+                "config_hash": config_hash,
+            },
+            depth_teacher.kind,
+            norm_constants(samples),
+        )
+    return SequenceResult(
+        seq.name, "done", path=out_path, frames=seq.num_frames, instances=instances,
+        flagged=flagged, seconds=time.perf_counter() - started,
+    )
+
+
+def _no_masks():
+    from teachers.base import MaskSet
+
+    return MaskSet([], np.zeros(0, bool))
+
+
+def run_dataset(
+    root: Path,
+    out_dir: Path,
+    config: RunConfig,
+    *,
+    device: str = "cpu",
+    seqmap: Path | None = None,
+    sequences: list[str] | None = None,
+    strict: bool = False,
+    force: bool = False,
+    progress: bool = True,
+    keep_going: bool = True,
+) -> RunSummary:
+    """Label every sequence under ``root`` into ``out_dir/<sequence>.h5``.
+
+    Sequences without gt are skipped with a message; a complete shard with the same
+    ``config_hash`` is skipped unless ``force``. With ``keep_going`` a failing sequence is
+    reported and the others still run.
+    """
+    from tqdm.auto import tqdm
+
+    out_dir = Path(out_dir)
+    config_hash = config.config_hash()
+    paths = discover(root, seqmap, sequences)
+    summary = RunSummary()
+    seqs: list[Sequence] = []
+    for path in paths:
+        try:
+            seqs.append(Sequence.open(path, config.box_filter, strict=strict))
+        except LabelgenError as exc:
+            if not keep_going:
+                raise
+            log.error("%s", exc)
+            summary.results.append(SequenceResult(path.name, "failed", str(exc)))
+    todo: list[Sequence] = []
+    for seq in seqs:
+        for problem in seq.problems:
+            log.warning("%s", problem)
+        target = out_dir / f"{seq.name}.h5"
+        if not seq.has_gt:
+            summary.results.append(SequenceResult(seq.name, "skipped", "no gt/gt.txt (test split?): labels need boxes"))
+        elif seq.rows_kept == 0:
+            summary.results.append(SequenceResult(seq.name, "skipped", "no gt boxes left after filtering"))
+        elif not force and shard_is_current(target, config_hash):
+            summary.results.append(SequenceResult(seq.name, "skipped", "shard is up to date (same config_hash; --force redoes it)", target))
+        else:
+            todo.append(seq)
+    for result in summary.results:
+        if result.status == "skipped":
+            log.info("skip %s: %s", result.name, result.reason)
+    if not todo:
+        return summary
+    depth_teacher = registry.build_depth(config.depth, device)
+    segmenter = registry.build_segmenter(config.segmenter, device)
+    total = sum(s.num_frames for s in todo)
+    with tqdm(total=total, unit="frame", disable=not progress, dynamic_ncols=True) as bar:
+        for seq in todo:
+            bar.set_description(seq.name)
+            try:
+                result = label_sequence(
+                    seq, depth_teacher, segmenter, config, out_dir / f"{seq.name}.h5", config_hash, bar.update
+                )
+                log.info(
+                    "done %s: %d frames, %d instances (%d flagged) in %.1fs",
+                    seq.name, result.frames, result.instances, result.flagged, result.seconds,
+                )
+            except ConfigError:
+                raise
+            except LabelgenError as exc:
+                if not keep_going:
+                    raise
+                log.error("failed %s: %s", seq.name, exc)
+                result = SequenceResult(seq.name, "failed", str(exc))
+            summary.results.append(result)
+    return summary
+
+
+def summary_dict(summary: RunSummary) -> dict:
+    return {"results": [asdict(r) | {"path": str(r.path) if r.path else None} for r in summary.results]}

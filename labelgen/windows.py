@@ -1,0 +1,163 @@
+"""Sliding windows over a sequence, a bounded frame cache, and cross-window depth stitching.
+
+Windows (the paper's B frames every S frames):
+
+* ``cover`` policy (the engine's default): windows start at 0, S, 2S, ... and the last one is
+  moved back so that it ends exactly at the last frame; every frame is covered, every window
+  holds B real frames (fewer only if the sequence is shorter than B).
+* ``pad`` policy (for teachers with ``required_window``, e.g. VDA's official mode): windows
+  start at 0, S, 2S, ... while the start is a frame of the sequence, and a window running past
+  the end is padded by repeating the last frame, as the official long-video code does.
+
+Stitching: where windows overlap and the depth kind is relative (affine-invariant), each new
+window is mapped onto the frames already stitched by a least-squares scale and shift fitted
+over the overlapping frames, then the overlap is cross-faded linearly from the old values to
+the new. Metric and pseudo kinds are not rescaled (scale 1, shift 0) but still cross-faded.
+A teacher with ``aligns_windows`` stitches itself: the latest window's value wins.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Callable, Iterator
+
+import numpy as np
+
+from labelgen.errors import ConfigError
+from teachers.base import DepthKind, DepthPrediction
+
+
+@dataclass(frozen=True)
+class Window:
+    """Frames ``indices`` (0-based positions, last one repeated if padded) of one teacher call."""
+
+    number: int
+    indices: tuple[int, ...]
+    finalizes_before: int  # after this window, every frame with index < this is final
+
+    @property
+    def start(self) -> int:
+        return self.indices[0]
+
+    @property
+    def real_indices(self) -> list[int]:
+        """Distinct frame indices, in order (padding removed)."""
+        return list(dict.fromkeys(self.indices))
+
+
+def plan_windows(num_frames: int, window: int, stride: int, policy: str = "cover") -> list[Window]:
+    """Windows of ``window`` frames every ``stride`` frames covering ``num_frames`` frames."""
+    if window < 1 or stride < 1:
+        raise ConfigError(f"window and stride must be >= 1, got window={window}, stride={stride}")
+    if stride > window:
+        raise ConfigError(f"stride {stride} > window {window} would skip frames")
+    if num_frames < 1:
+        return []
+    if policy == "cover":
+        if num_frames <= window:
+            starts = [0]
+        else:
+            last = num_frames - window
+            starts = list(range(0, last, stride)) + [last]
+        spans = [tuple(range(s, min(s + window, num_frames))) for s in starts]
+    elif policy == "pad":
+        starts = list(range(0, num_frames, stride))
+        spans = [tuple(min(i, num_frames - 1) for i in range(s, s + window)) for s in starts]
+    else:
+        raise ValueError(f"unknown window policy {policy!r}")
+    windows = []
+    for number, span in enumerate(spans):
+        final = starts[number + 1] if number + 1 < len(starts) else num_frames
+        windows.append(Window(number, span, final))
+    return windows
+
+
+class FrameCache:
+    """Decoded frames by index, least recently used dropped first; ``capacity`` bounds memory."""
+
+    def __init__(self, load: Callable[[int], np.ndarray], capacity: int) -> None:
+        self._load = load
+        self.capacity = max(1, capacity)
+        self._items: OrderedDict[int, np.ndarray] = OrderedDict()
+        self.decoded = 0  # how many times an image was actually decoded
+
+    def get(self, index: int) -> np.ndarray:
+        if index in self._items:
+            self._items.move_to_end(index)
+            return self._items[index]
+        image = self._load(index)
+        self.decoded += 1
+        self._items[index] = image
+        if len(self._items) > self.capacity:
+            self._items.popitem(last=False)
+        return image
+
+
+def fit_scale_shift(source: np.ndarray, target: np.ndarray) -> tuple[float, float]:
+    """Least-squares ``s, t`` minimising ``sum((s * source + t - target) ** 2)`` over finite pixels."""
+    valid = np.isfinite(source) & np.isfinite(target)
+    x = source[valid].astype(np.float64)
+    y = target[valid].astype(np.float64)
+    if x.size < 2:
+        return 1.0, 0.0
+    x_mean, y_mean = x.mean(), y.mean()
+    var = np.mean((x - x_mean) ** 2)
+    if var <= 1e-12 * max(1.0, x_mean**2):
+        return 1.0, float(y_mean - x_mean)
+    scale = float(np.mean((x - x_mean) * (y - y_mean)) / var)
+    return scale, float(y_mean - scale * x_mean)
+
+
+@dataclass
+class FinalFrame:
+    """A frame whose depth no later window will change."""
+
+    index: int
+    depth: np.ndarray  # (h, w) float32, teacher resolution, stitched
+    features: dict[str, np.ndarray]  # name -> (C, h_s, w_s)
+
+
+@dataclass
+class Stitcher:
+    """Turns per-window predictions into one consistently scaled depth per frame."""
+
+    kind: DepthKind
+    teacher_aligns: bool = False
+    scales: list[float] = field(default_factory=list)
+    shifts: list[float] = field(default_factory=list)
+    _depth: dict[int, np.ndarray] = field(default_factory=dict)
+    _features: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
+
+    def add(self, window: Window, prediction: DepthPrediction) -> Iterator[FinalFrame]:
+        """Fold a window in; yield the frames that are final after it, in order."""
+        if prediction.depth.shape[0] != len(window.indices):
+            raise ValueError(
+                f"depth teacher returned {prediction.depth.shape[0]} maps for a window of {len(window.indices)} frames"
+            )
+        first_slot = {}
+        for slot, index in enumerate(window.indices):
+            first_slot.setdefault(index, slot)
+        overlap = [i for i in first_slot if i in self._depth]
+        raw = {i: prediction.depth[slot] for i, slot in first_slot.items()}
+        scale, shift = 1.0, 0.0
+        if overlap and self.kind.is_relative and not self.teacher_aligns:
+            source = np.stack([raw[i] for i in overlap])
+            target = np.stack([self._depth[i] for i in overlap])
+            scale, shift = fit_scale_shift(source, target)
+        self.scales.append(scale)
+        self.shifts.append(shift)
+        for position, index in enumerate(overlap):
+            new = (raw[index] * np.float32(scale) + np.float32(shift)).astype(np.float32)
+            if self.teacher_aligns:
+                self._depth[index] = new
+            else:
+                alpha = np.float32((position + 1) / (len(overlap) + 1))
+                self._depth[index] = (1 - alpha) * self._depth[index] + alpha * new
+        for index, slot in first_slot.items():
+            if index not in self._depth:
+                self._depth[index] = (raw[index] * np.float32(scale) + np.float32(shift)).astype(np.float32)
+            if index not in self._features:
+                self._features[index] = {name: f.data[slot] for name, f in prediction.features.items()}
+        for index in sorted(i for i in self._depth if i < window.finalizes_before):
+            yield FinalFrame(index, self._depth.pop(index), self._features.pop(index, {}))

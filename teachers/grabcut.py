@@ -1,0 +1,60 @@
+"""Stand-in segmenter ``grabcut``: OpenCV GrabCut initialised from each box."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from teachers.base import MaskSet, Option, SegmentRequest, Segmenter
+from teachers.seg_simple import ellipse_mask
+
+
+class GrabCutSegmenter(Segmenter):
+    """GrabCut on a crop around each box (margin ``margin`` x box size), downscaled so that its
+    long side is at most ``max_side`` pixels. A mask under ``min_fraction`` of the box counts
+    as collapsed: the ellipse is used instead and the instance is flagged.
+    """
+
+    name = "grabcut"
+    description = "STAND-IN: OpenCV GrabCut from the box, ellipse fallback when the mask collapses"
+    stand_in = True
+    options = {
+        "iterations": Option(int, 3, "GrabCut iterations per box"),
+        "margin": Option(float, 0.25, "context around the box, as a fraction of its size"),
+        "max_side": Option(int, 160, "downscale each crop so its long side is at most this (pixels)"),
+        "min_fraction": Option(float, 0.15, "below this fraction of the box the mask has collapsed"),
+    }
+
+    def _one(self, image: np.ndarray, region: tuple[int, int, int, int], box: np.ndarray) -> tuple[np.ndarray, bool]:
+        x0, y0, x1, y1 = region
+        bw, bh = x1 - x0, y1 - y0
+        if bw < 3 or bh < 3:
+            return ellipse_mask(region, box), True
+        c = self.config
+        h, w = image.shape[:2]
+        mx, my = int(round(bw * c["margin"])), int(round(bh * c["margin"]))
+        cx0, cy0, cx1, cy1 = max(0, x0 - mx), max(0, y0 - my), min(w, x1 + mx), min(h, y1 + my)
+        crop = image[cy0:cy1, cx0:cx1]
+        factor = min(1.0, c["max_side"] / max(crop.shape[:2]))
+        small = cv2.resize(crop, None, fx=factor, fy=factor, interpolation=cv2.INTER_AREA) if factor < 1 else crop
+        sh, sw = small.shape[:2]
+        rx0, ry0 = int((x0 - cx0) * factor), int((y0 - cy0) * factor)
+        rx1, ry1 = min(sw, int(np.ceil((x1 - cx0) * factor))), min(sh, int(np.ceil((y1 - cy0) * factor)))
+        rect = (rx0, ry0, max(1, rx1 - rx0), max(1, ry1 - ry0))
+        mask = np.zeros((sh, sw), np.uint8)
+        bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+        try:
+            cv2.grabCut(np.ascontiguousarray(small[:, :, ::-1]), mask, rect, bgd, fgd, c["iterations"], cv2.GC_INIT_WITH_RECT)
+        except cv2.error:
+            return ellipse_mask(region, box), True
+        fg = ((mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD)).astype(np.uint8)
+        if factor < 1:
+            fg = cv2.resize(fg, (cx1 - cx0, cy1 - cy0), interpolation=cv2.INTER_NEAREST)
+        out = fg[y0 - cy0 : y1 - cy0, x0 - cx0 : x1 - cx0].astype(bool)
+        if out.sum() < c["min_fraction"] * bw * bh:
+            return ellipse_mask(region, box), True
+        return out, False
+
+    def segment(self, request: SegmentRequest) -> MaskSet:
+        results = [self._one(request.image, request.region_of(i), request.boxes[i]) for i in range(len(request))]
+        return MaskSet([m for m, _ in results], np.array([f for _, f in results], dtype=bool))
