@@ -210,6 +210,7 @@ def label_sequence(
         writer.finish(
             {
                 "sequence": seq.name,
+                "source": str(seq.path.resolve()),
                 "dataset": dataset_label(seq),
                 "window": window,
                 "stride": stride,
