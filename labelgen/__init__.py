@@ -7,15 +7,23 @@ Data flow: :mod:`labelgen.mot` (sequences) -> :mod:`labelgen.windows` -> :mod:`t
 __version__ = "0.1.0"
 
 from labelgen.errors import ConfigError, DataError, LabelgenError, ShardError  # noqa: E402
-from labelgen.shard.reader import Shard, open_shard  # noqa: E402
+
+_LAZY = {
+    "open_shard": "labelgen.shard.reader",
+    "Shard": "labelgen.shard.reader",
+    "RunConfig": "labelgen.pipeline",
+    "run_dataset": "labelgen.pipeline",
+    "label_sequence": "labelgen.pipeline",
+}
 
 
 def __getattr__(name: str):
-    # The pipeline pulls in the teacher registry; import it only when asked for.
-    if name in ("RunConfig", "run_dataset", "label_sequence"):
-        from labelgen import pipeline
+    # Imported on first use: `teachers` builds on labelgen's small modules (errors, checks),
+    # and the shard/pipeline modules build on `teachers`.
+    if name in _LAZY:
+        import importlib
 
-        return getattr(pipeline, name)
+        return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'labelgen' has no attribute {name!r}")
 
 

@@ -1,0 +1,104 @@
+"""The command line, as a user runs it."""
+
+import json
+
+import pytest
+from click.testing import CliRunner
+
+from labelgen.cli import main
+
+
+@pytest.fixture
+def runner():
+    return CliRunner()
+
+
+def test_help_explains_the_commands(runner):
+    res = runner.invoke(main, ["--help"])
+    assert res.exit_code == 0
+    for command in ("datasets", "teachers", "run", "inspect", "validate", "demo"):
+        assert command in res.output
+    res = runner.invoke(main, ["run", "--help"])
+    assert "--window" in res.output and "NAME[:key=value" in res.output
+
+
+def test_datasets_on_mot17_mini(runner, mot17_mini):
+    res = runner.invoke(main, ["datasets", str(mot17_mini)])
+    assert res.exit_code == 0, res.output
+    out = res.output
+    assert "MOT17-02-FRCNN [train]" in out
+    assert "4 on disk, seqLength 600" in out
+    assert "156 total, 88 kept in 4 frames" in out
+    assert "68  ignore flag" in out
+    assert "pedestrian (1): 88" in out and "static_person (7): 28" in out
+    assert "seqLength=600 but only 4 images" in out
+
+
+def test_datasets_json(runner, mot17_mini):
+    res = runner.invoke(main, ["datasets", str(mot17_mini), "--json"])
+    data = json.loads(res.output)
+    assert data[0]["rows_kept"] == 88 and data[0]["dropped"] == {"ignore flag": 68}
+
+
+def test_strict_fails_with_a_located_message(runner, mot17_mini):
+    res = runner.invoke(main, ["datasets", str(mot17_mini), "--strict"])
+    assert res.exit_code == 2
+    assert "seqinfo.ini: seqLength=600 but only 4 images" in res.output
+    assert "Traceback" not in res.output
+
+
+def test_teachers_lists_stand_ins_and_real_teachers(runner):
+    res = runner.invoke(main, ["teachers"])
+    assert res.exit_code == 0
+    for name in ("file", "groundplane", "vda", "depth-anything-v2", "box", "ellipse", "grabcut", "occluder", "sam2", "edgetam"):
+        assert f"  {name} " in res.output
+    assert res.output.count("STAND-IN") == 7
+
+
+def test_run_inspect_validate_on_mot17_mini(runner, mot17_mini, tmp_path):
+    out = tmp_path / "shards"
+    res = runner.invoke(main, ["run", str(mot17_mini), "--out", str(out), "--depth", "groundplane", "--segmenter", "ellipse",
+                               "--window", "2", "--stride", "1", "--save-depth"])
+    assert res.exit_code == 0, res.output
+    assert "sequences: 1 done, 0 skipped, 0 failed; 4 frames, 88 instances" in res.output
+    shard = out / "MOT17-02-FRCNN.h5"
+    res = runner.invoke(main, ["inspect", str(shard)])
+    assert res.exit_code == 0, res.output
+    assert "groundplane" in res.output and "[STAND-IN]" in res.output and "instances    88" in res.output
+    assert runner.invoke(main, ["validate", str(shard)]).exit_code == 0
+    again = runner.invoke(main, ["run", str(mot17_mini), "--out", str(out), "--depth", "groundplane", "--segmenter", "ellipse",
+                                 "--window", "2", "--stride", "1", "--save-depth"])
+    assert "1 skipped" in again.output and "up to date" in again.output
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--depth", "nosuch"], "unknown depth teacher 'nosuch'"),
+        (["--segmenter", "grabcut:iters=3"], "unknown option(s) iters"),
+        (["--window", "4", "--stride", "5"], "stride 5 > window 4"),
+        (["--classes", "a,b"], "--classes expects comma-separated integers"),
+        (["--depth", "vda:checkpoint=/nonexistent/vda.pth"], "/nonexistent/vda.pth"),
+    ],
+)
+def test_run_bad_options_are_one_clear_line(runner, mot17_mini, tmp_path, args, message):
+    res = runner.invoke(main, ["run", str(mot17_mini), "--out", str(tmp_path)] + args)
+    assert res.exit_code == 2, res.output
+    assert message in res.output and "Traceback" not in res.output
+
+
+def test_run_on_the_synthetic_demo_root(runner, demo_root, tmp_path):
+    res = runner.invoke(main, ["run", str(demo_root), "--out", str(tmp_path), "--depth", "file", "--segmenter", "occluder"])
+    assert res.exit_code == 0, res.output
+    assert "1 done" in res.output
+    assert runner.invoke(main, ["validate", str(tmp_path / "DEMO-01.h5")]).exit_code == 0
+
+
+def test_demo_prints_the_error_table(runner, tmp_path):
+    res = runner.invoke(main, ["demo", "--out", str(tmp_path), "--frames", "6"])
+    assert res.exit_code == 0, res.output
+    lines = {line.split()[0]: line.split() for line in res.output.splitlines() if line.split() and line.split()[0] in ("box", "ellipse", "grabcut", "occluder", "file")}
+    assert set(lines) == {"box", "ellipse", "grabcut", "occluder", "file"}
+    mae = {k: float(v[2]) for k, v in lines.items()}
+    assert mae["file"] == 0.0  # exact masks + exact depth = the truth
+    assert mae["occluder"] < mae["ellipse"] < mae["box"]  # masks beat boxes, as the paper argues
