@@ -1,0 +1,188 @@
+"""The ``vda`` depth teacher: Video Depth Anything (ViT-S/B/L, relative or metric) on labelgen windows.
+
+Two modes decide how a sequence is covered:
+
+* ``mode=engine`` (default): every window the engine passes (its own window B and stride S,
+  B <= 32) is one independent forward of the network. For the relative models the engine then
+  aligns windows by a least-squares scale and shift over their overlapping frames and blends
+  them; the metric models are not rescaled.
+* ``mode=official``: the official long-video algorithm (:mod:`teachers.vda.long_video`). The adapter
+  sets ``aligns_windows = True`` and ``required_window = (32, 22)``; the engine calls
+  :meth:`start_sequence` once per sequence and passes windows of exactly 32 frames starting at
+  0, 22, 44, ... (the last one padded by repeating the last frame). The adapter substitutes
+  keyframes into each window's input, fits the official scale and shift, cross-fades, and returns
+  every window already aligned, with the official final values for the frames it shares with the
+  previous window, so that "the latest window wins" reproduces the official output. To match the
+  official coverage the engine must keep issuing windows while the start is before the last frame
+  (official: ``range(0, n, 22)``), not only until a window reaches the end.
+
+Depth is resized to the frame size. Feature maps ``layer_1`` .. ``layer_4`` are the DPT
+reassemble maps (before the temporal modules), at strides 3.5, 7, 14, 28 network-input pixels,
+float16 on CUDA and float32 on CPU; in official mode the slots whose input is a keyframe get
+the features of their own frames. Preprocessing follows the official video inference (see
+:mod:`teachers.vda.preprocess`), including the smaller input size for frames wider than 16:9.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar, Mapping, Sequence
+
+import numpy as np
+
+from labelgen.errors import ConfigError
+from teachers.base import DepthKind, DepthPrediction, DepthTeacher, FeatureMap, Option, WindowInput, sha256_file
+
+if TYPE_CHECKING:
+    import torch
+
+    from teachers.vda.model import VideoDepthAnything
+
+_SIZES = ("vits", "vitb", "vitl")
+_EMBED_DIM_TO_SIZE = {384: "vits", 768: "vitb", 1024: "vitl"}
+_LISTED = 5  # how many offending keys an error message names per kind
+
+
+class VideoDepthAnythingTeacher(DepthTeacher):
+    """Video Depth Anything from a released checkpoint, run by labelgen's own implementation."""
+
+    name = "vda"
+    description = "Video Depth Anything (official checkpoints; relative disparity or metric depth)"
+    options: ClassVar[Mapping[str, Option]] = {
+        "checkpoint": Option(
+            Path, None, "video_depth_anything_{vits,vitb,vitl}.pth or metric_video_depth_anything_*.pth"
+        ),
+        "size": Option(str, "vits", "encoder size of the checkpoint", choices=_SIZES),
+        "metric": Option(bool, False, "a metric checkpoint: depth in metres instead of relative disparity"),
+        "input_size": Option(int, 518, "lower bound of the network input's sides, in pixels (rounded to 14)"),
+        "mode": Option(
+            str,
+            "engine",
+            "engine: independent windows, aligned by the engine; official: the official long-video algorithm",
+            choices=("engine", "official"),
+        ),
+    }
+    max_window = 32
+    feature_strides: ClassVar[Mapping[str, float]] = {
+        "layer_1": 3.5,
+        "layer_2": 7.0,
+        "layer_3": 14.0,
+        "layer_4": 28.0,
+    }
+
+    def __init__(self, device: str = "cpu", **options: Any) -> None:
+        unknown = sorted(set(options) - set(self.options))
+        if unknown:
+            known = ", ".join(self.options)
+            raise ConfigError(f"teacher 'vda': unknown option(s) {', '.join(unknown)}; known: {known}")
+        config = {key: opt.default for key, opt in self.options.items()} | options
+        super().__init__(device, **config)
+        for key in ("size", "mode"):
+            choices = self.options[key].choices or ()
+            if config[key] not in choices:
+                raise ConfigError(f"teacher 'vda': option {key}={config[key]!r} must be one of {', '.join(choices)}")
+        if int(config["input_size"]) < 14:
+            raise ConfigError(f"teacher 'vda': option input_size={config['input_size']!r} must be at least 14")
+        if config["checkpoint"] is None:
+            raise ConfigError("teacher 'vda': option checkpoint=PATH is required (a Video Depth Anything .pth file)")
+        self._checkpoint = Path(config["checkpoint"]).expanduser()
+        if not self._checkpoint.is_file():
+            raise ConfigError(f"teacher 'vda': checkpoint {self._checkpoint} does not exist")
+
+        import torch
+
+        from teachers.vda.long_video import LongVideoAligner
+
+        self._torch_device = torch.device(device)
+        self._input_size = int(config["input_size"])
+        self._official = config["mode"] == "official"
+        self.kind = DepthKind.METRIC if config["metric"] else DepthKind.RELATIVE_DISPARITY
+        if self._official:
+            self.aligns_windows = True
+            self.required_window = (32, 22)
+        self._aligner = LongVideoAligner(metric=bool(config["metric"]))
+        self._model = _load_model(self._checkpoint, config["size"], self._torch_device)
+        self._sha256 = sha256_file(self._checkpoint)
+
+    def checkpoint_hashes(self) -> dict[str, str]:
+        return {str(self._checkpoint): self._sha256}
+
+    def start_sequence(self) -> None:
+        self._aligner.reset()
+
+    def predict(self, window: WindowInput, features: Sequence[str] = ()) -> DepthPrediction:
+        """Depth (T, H, W) float32 at the frame size, and the requested feature maps (T, C, h, w)."""
+        import torch
+
+        from teachers.vda.long_video import inference_autocast, run_window
+        from teachers.vda.preprocess import effective_input_size, network_size, prepare_frames
+
+        unknown = [name for name in features if name not in self.feature_strides]
+        if unknown:
+            raise ConfigError(
+                f"teacher 'vda': unknown feature(s) {', '.join(unknown)}; known: {', '.join(self.feature_strides)}"
+            )
+        frames, height, width = window.images.shape[:3]
+        if frames > self.max_window:
+            raise ConfigError(f"teacher 'vda': a window has at most {self.max_window} frames, got {frames}")
+        if self._official and frames != self.max_window:
+            raise ConfigError(
+                f"teacher 'vda': mode=official needs windows of exactly {self.max_window} frames "
+                f"(required_window), got {frames}"
+            )
+        size = network_size(height, width, effective_input_size(height, width, self._input_size))
+        inputs = prepare_frames(window.images, size).to(self._torch_device)
+        substituted = self._official and self._aligner.previous_input is not None
+        run_inputs = self._aligner.prepare(inputs) if self._official else inputs
+        depth, maps = run_window(self._model, run_inputs, (height, width))
+        if self._official:
+            depth = self._aligner.align(depth)
+        if features and substituted:
+            # slots 0 and 1 ran on keyframes (frame 0 and an earlier frame): give them their own frames' maps
+            with torch.inference_mode(), inference_autocast(self._torch_device):
+                own = dict(zip(maps, self._model.reassemble(inputs[:2])))
+            maps = {name: torch.cat([own[name], maps[name][2:]]) for name in maps}
+        dtype = torch.float16 if self._torch_device.type == "cuda" else torch.float32
+        out = {
+            name: FeatureMap(data=maps[name].to(dtype).cpu().numpy(), stride=self.feature_strides[name])
+            for name in features
+        }
+        return DepthPrediction(depth=np.ascontiguousarray(depth, dtype=np.float32), kind=self.kind, features=out)
+
+
+def _load_model(path: Path, size: str, device: "torch.device") -> "VideoDepthAnything":
+    """Build the ``size`` network and load the checkpoint at ``path`` into it, checking every key and shape."""
+    import torch
+
+    from teachers.vda.model import VideoDepthAnything
+
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # a truncated file, a pickle that needs code, not a torch file at all
+        raise ConfigError(f"teacher 'vda': cannot read checkpoint {path}: {exc}") from exc
+    if not isinstance(state, Mapping) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise ConfigError(f"teacher 'vda': checkpoint {path} is not a state dict of tensors")
+    with torch.device("meta"):
+        model = VideoDepthAnything.from_config(size)
+    expected = model.state_dict()
+    missing = [key for key in expected if key not in state]
+    unexpected = [key for key in state if key not in expected]
+    mismatched = [
+        f"{key} {tuple(state[key].shape)} (expected {tuple(shape.shape)})"
+        for key, shape in expected.items()
+        if key in state and state[key].shape != shape.shape
+    ]
+    if missing or unexpected or mismatched:
+        problems = []
+        for label, keys in (("missing", missing), ("unexpected", unexpected), ("wrong shape", mismatched)):
+            if keys:
+                more = f" and {len(keys) - _LISTED} more" if len(keys) > _LISTED else ""
+                problems.append(f"{len(keys)} {label}: {', '.join(keys[:_LISTED])}{more}")
+        message = f"teacher 'vda': checkpoint {path} does not match size={size}: " + "; ".join(problems)
+        embed = state.get("pretrained.pos_embed")
+        guess = _EMBED_DIM_TO_SIZE.get(int(embed.shape[-1])) if embed is not None and embed.ndim == 3 else None
+        if guess is not None and guess != size:
+            message += f" (it looks like a size={guess} checkpoint)"
+        raise ConfigError(message)
+    model.load_state_dict(state, assign=True)
+    return model.float().to(device).eval()

@@ -1,0 +1,138 @@
+"""The ``vda`` depth teacher: options, checkpoint checks, predict() in engine and official mode."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+import vda_recipe  # noqa: E402  (tests/teachers is on sys.path under pytest's default import mode)
+
+from labelgen.errors import ConfigError  # noqa: E402  (imports labelgen before teachers)
+from teachers.base import DepthKind, WindowInput, sha256_file  # noqa: E402
+from teachers.registry import resolve  # noqa: E402
+from teachers.vda.adapter import VideoDepthAnythingTeacher  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("vda") / "video_depth_anything_vits.pth"
+    torch.save(vda_recipe.state_dict(), path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def frames() -> np.ndarray:
+    return np.load(vda_recipe.parity_dir() / "video_frames.npy")
+
+
+@pytest.fixture(scope="module")
+def engine(checkpoint: Path) -> VideoDepthAnythingTeacher:
+    return VideoDepthAnythingTeacher(checkpoint=checkpoint, size="vits", input_size=70)
+
+
+def _window(images: np.ndarray, first: int = 0) -> WindowInput:
+    count = len(images)
+    return WindowInput(
+        images=np.ascontiguousarray(images),
+        image_paths=[Path(f"{first + i:06d}.jpg") for i in range(count)],
+        frames=list(range(first + 1, first + count + 1)),
+        sequence_dir=Path("seq"),
+    )
+
+
+def test_options_parse_through_the_registry(checkpoint: Path) -> None:
+    cls, options = resolve("depth", f"vda:checkpoint={checkpoint},size=vitl,metric=yes,mode=official,input_size=280")
+    assert cls is VideoDepthAnythingTeacher
+    assert options == dict(checkpoint=checkpoint, size="vitl", metric=True, input_size=280, mode="official")
+    with pytest.raises(ConfigError, match="size"):
+        resolve("depth", "vda:size=vith")
+
+
+def test_missing_checkpoint_option_and_file(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="checkpoint=PATH is required"):
+        VideoDepthAnythingTeacher()
+    missing = tmp_path / "nope.pth"
+    with pytest.raises(ConfigError, match=str(missing)):
+        VideoDepthAnythingTeacher(checkpoint=missing)
+
+
+def test_checkpoint_with_wrong_keys_is_named(tmp_path: Path) -> None:
+    state = dict(vda_recipe.state_dict())
+    state["pretrained.norm.scale"] = state.pop("pretrained.norm.weight")  # renamed
+    del state["head.scratch.output_conv2.2.bias"]  # dropped
+    path = tmp_path / "bad.pth"
+    torch.save(state, path)
+    with pytest.raises(ConfigError) as info:
+        VideoDepthAnythingTeacher(checkpoint=path)
+    message = str(info.value)
+    assert str(path) in message
+    assert "2 missing: pretrained.norm.weight, head.scratch.output_conv2.2.bias" in message
+    assert "1 unexpected: pretrained.norm.scale" in message
+
+
+def test_checkpoint_of_another_size_is_refused(checkpoint: Path) -> None:
+    with pytest.raises(ConfigError, match=r"wrong shape: pretrained.cls_token .*size=vits checkpoint"):
+        VideoDepthAnythingTeacher(checkpoint=checkpoint, size="vitb")
+
+
+def test_provenance_records_checkpoint_hash(engine: VideoDepthAnythingTeacher, checkpoint: Path) -> None:
+    assert engine.checkpoint_hashes() == {str(checkpoint): sha256_file(checkpoint)}
+    record = engine.provenance()
+    assert record["name"] == "vda" and record["options"]["checkpoint"] == str(checkpoint)
+    assert engine.kind is DepthKind.RELATIVE_DISPARITY and not engine.aligns_windows
+    assert engine.required_window is None and engine.max_window == 32
+
+
+def test_predict_returns_depth_and_features(engine: VideoDepthAnythingTeacher, frames: np.ndarray) -> None:
+    pred = engine.predict(_window(frames[:3]), features=("layer_2", "layer_3", "layer_4"))
+    assert pred.depth.shape == (3, 70, 126) and pred.depth.dtype == np.float32
+    assert pred.kind is DepthKind.RELATIVE_DISPARITY
+    assert sorted(pred.features) == ["layer_2", "layer_3", "layer_4"]
+    shapes = {name: fmap.data.shape for name, fmap in pred.features.items()}
+    assert shapes == {"layer_2": (3, 96, 10, 18), "layer_3": (3, 192, 5, 9), "layer_4": (3, 384, 3, 5)}
+    assert {name: fmap.stride for name, fmap in pred.features.items()} == {"layer_2": 7.0, "layer_3": 14.0, "layer_4": 28.0}
+    assert all(fmap.data.dtype == np.float32 for fmap in pred.features.values())
+
+
+def test_engine_window_is_the_official_first_window(engine: VideoDepthAnythingTeacher, frames: np.ndarray) -> None:
+    # frames 0..23 of the official output come from the first window alone
+    pred = engine.predict(_window(frames[:32]))
+    expected = np.load(vda_recipe.parity_dir() / "video_expected.npy")
+    assert vda_recipe.within_tolerance(pred.depth[:24], expected[:24]) <= 1e-4
+
+
+def test_bad_windows_and_features_are_refused(engine: VideoDepthAnythingTeacher) -> None:
+    tiny = np.zeros((33, 14, 14, 3), dtype=np.uint8)
+    with pytest.raises(ConfigError, match="at most 32 frames, got 33"):
+        engine.predict(_window(tiny))
+    with pytest.raises(ConfigError, match="unknown feature.*depth_tokens"):
+        engine.predict(_window(tiny[:2]), features=("depth_tokens",))
+
+
+def test_official_mode_over_padded_windows_is_the_official_video(checkpoint: Path, frames: np.ndarray) -> None:
+    teacher = VideoDepthAnythingTeacher(checkpoint=checkpoint, input_size=70, mode="official")
+    assert teacher.aligns_windows and teacher.required_window == (32, 22)
+    with pytest.raises(ConfigError, match="exactly 32 frames"):
+        teacher.predict(_window(frames[:8]))
+    teacher.start_sequence()
+    depth = np.zeros((40, 70, 126), dtype=np.float32)
+    layer_4: dict[int, np.ndarray] = {}
+    for start in (0, 22):  # what the engine passes: 32 frames at 0, 22, the last padded with the last frame
+        indices = np.minimum(np.arange(start, start + 32), len(frames) - 1)
+        pred = teacher.predict(_window(frames[indices], start), features=("layer_4",))
+        assert pred.depth.shape == (32, 70, 126)
+        end = min(start + 32, len(frames))
+        depth[start:end] = pred.depth[: end - start]  # the latest window wins
+        layer_4[start] = pred.features["layer_4"].data
+    assert vda_recipe.within_tolerance(depth, np.load(vda_recipe.parity_dir() / "video_expected.npy")) <= 1e-4
+    # slots 0, 1 of the second window ran on keyframes; their features are still those of frames 22, 23
+    assert vda_recipe.within_tolerance(layer_4[22][:2], layer_4[0][22:24]) <= 1e-4
+
+
+def test_metric_checkpoint_gives_metric_kind(checkpoint: Path) -> None:
+    teacher = VideoDepthAnythingTeacher(checkpoint=checkpoint, metric=True)
+    assert teacher.kind is DepthKind.METRIC
