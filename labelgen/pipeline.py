@@ -17,6 +17,7 @@ from typing import Callable
 import h5py
 import numpy as np
 
+from labelgen import __version__
 from labelgen.errors import ConfigError, LabelgenError
 from labelgen.labels import FLAG_EMPTY_MASK, FLAG_SEGMENTER_FALLBACK, compute_labels, norm_constants, norm_sample, resize_depth
 from labelgen.mot import BoxFilter, Sequence, discover
@@ -24,7 +25,7 @@ from labelgen.shard.writer import COMPRESSIONS, ShardWriter
 from labelgen.windows import FrameCache, Stitcher, plan_windows
 from schemas import CURRENT_VERSION
 from teachers import registry
-from teachers.base import DepthTeacher, SegmentRequest, Segmenter, WindowInput
+from teachers.base import DepthTeacher, MaskSet, SegmentRequest, Segmenter, WindowInput
 
 log = logging.getLogger("labelgen")
 
@@ -183,12 +184,12 @@ def label_sequence(
                     depth=full if segmenter.uses_depth else None,
                     depth_kind=depth_teacher.kind,
                 )
-                masks = segmenter.segment(request) if len(boxes) else None
-                if masks is not None:
+                if len(boxes):
+                    masks = segmenter.segment(request)
                     masks.check_against(request)
-                    labels = compute_labels(full, depth_teacher.kind, regions, masks, boxes.clipped, config.keep_overlaps)
                 else:
-                    labels = compute_labels(full, depth_teacher.kind, regions, _no_masks(), boxes.clipped)
+                    masks = MaskSet([], np.zeros(0, bool))
+                labels = compute_labels(full, depth_teacher.kind, regions, masks, boxes.clipped, config.keep_overlaps)
                 instances += len(boxes)
                 flagged += int(np.count_nonzero(labels.flags & (FLAG_EMPTY_MASK | FLAG_SEGMENTER_FALLBACK)))
                 features = {
@@ -205,8 +206,6 @@ def label_sequence(
                 if on_frame is not None:
                     on_frame()
         teachers_record = {"depth": depth_teacher.provenance(), "segmenter": segmenter.provenance()}
-        from labelgen import __version__
-
         writer.finish(
             {
                 "sequence": seq.name,
@@ -228,12 +227,6 @@ def label_sequence(
         seq.name, "done", path=out_path, frames=seq.num_frames, instances=instances,
         flagged=flagged, seconds=time.perf_counter() - started,
     )
-
-
-def _no_masks():
-    from teachers.base import MaskSet
-
-    return MaskSet([], np.zeros(0, bool))
 
 
 def run_dataset(

@@ -19,6 +19,11 @@ def _looks_like_sequence(path: Path) -> bool:
 
 def read_seqmap(path: Path) -> list[str]:
     """TrackEval seqmap: a header line ``name``, then one sequence name per line."""
+    return [name for name, _ in _seqmap_entries(path)]
+
+
+def _seqmap_entries(path: Path) -> list[tuple[str, int]]:
+    """(name, 1-based line number) of each non-blank line after the header."""
     path = Path(path)
     try:
         lines = path.read_text(encoding="utf-8-sig").splitlines()
@@ -26,7 +31,7 @@ def read_seqmap(path: Path) -> list[str]:
         raise DataError(f"cannot read seqmap: {exc.strerror or exc}", path) from None
     if not lines or lines[0].strip().lower() != "name":
         raise DataError("a seqmap starts with the header line 'name'", path, 1)
-    return [line.strip() for line in lines[1:] if line.strip()]
+    return [(line.strip(), number) for number, line in enumerate(lines[1:], start=2) if line.strip()]
 
 
 def discover(
@@ -56,8 +61,7 @@ def discover(
         found = candidates
     wanted: list[tuple[str, Path | None, int | None]] = []
     if seqmap is not None:
-        names = read_seqmap(seqmap)
-        wanted += [(name, Path(seqmap), i + 2) for i, name in enumerate(names)]
+        wanted += [(name, Path(seqmap), line) for name, line in _seqmap_entries(seqmap)]
     if sequences:
         wanted += [(name, None, None) for name in sequences]
     if not wanted:

@@ -39,7 +39,8 @@ class GtTable:
 def _lines(text: str) -> tuple[list[str], list[int]]:
     kept, numbers = [], []
     for number, line in enumerate(text.splitlines(), start=1):
-        if line.strip():
+        # Skip '#' comment lines as np.loadtxt does, so rows and line numbers stay aligned.
+        if line.strip() and not line.lstrip().startswith("#"):
             kept.append(line)
             numbers.append(number)
     return kept, numbers

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import configparser
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,7 +40,11 @@ def read_seqinfo(path: Path) -> SeqInfo:
         raise DataError(f"cannot read seqinfo.ini: {exc}", path) from None
     except configparser.Error as exc:
         line = getattr(exc, "lineno", None)
-        raise DataError(f"not a valid ini file: {exc.message.splitlines()[0]}", path, line) from None
+        reason = exc.message.splitlines()[0]
+        errors = getattr(exc, "errors", None)  # ParsingError: [(lineno, repr(line)), ...], no .lineno
+        if line is None and errors:
+            line, reason = errors[0][0], f"cannot parse {errors[0][1]}"
+        raise DataError(f"not a valid ini file: {reason}", path, line) from None
     if not parser.has_section("Sequence"):
         raise DataError("no [Sequence] section", path)
     section = parser["Sequence"]
@@ -53,6 +58,8 @@ def read_seqinfo(path: Path) -> SeqInfo:
             value = kind(float(raw)) if kind is float else kind(raw)
         except ValueError:
             raise DataError(f"{key}={raw!r} is not a number", path) from None
+        if not math.isfinite(value):
+            raise DataError(f"{key}={raw!r} is not a finite number", path)
         if value <= 0:
             raise DataError(f"{key}={raw!r} must be positive", path)
         return value
