@@ -39,8 +39,9 @@ def discover(
 ) -> list[Path]:
     """Sequence folders under ``root``, sorted by split then name, optionally restricted.
 
-    ``seqmap`` and ``sequences`` both restrict the list; a name that matches no folder is an
-    error (naming the seqmap file and line when it came from one).
+    ``seqmap`` and ``sequences`` each restrict the list (given both, a sequence must be in
+    both); a name that matches no folder is an error, naming the seqmap file and line when
+    it came from one. The order stays split, then name.
     """
     root = Path(root)
     if not root.is_dir():
@@ -59,21 +60,18 @@ def discover(
                 root,
             )
         found = candidates
-    wanted: list[tuple[str, Path | None, int | None]] = []
+    names = {p.name for p in found}
     if seqmap is not None:
-        wanted += [(name, Path(seqmap), line) for name, line in _seqmap_entries(seqmap)]
+        entries = _seqmap_entries(seqmap)
+        if not entries:
+            raise DataError("seqmap lists no sequences after its header", seqmap)
+        for name, line in entries:
+            if name not in names:
+                raise DataError(f"sequence {name!r} not found under {root}", seqmap, line)
+        found = [p for p in found if p.name in {name for name, _ in entries}]
     if sequences:
-        wanted += [(name, None, None) for name in sequences]
-    if not wanted:
-        return found
-    by_name: dict[str, list[Path]] = {}
-    for path in found:
-        by_name.setdefault(path.name, []).append(path)
-    selected: list[Path] = []
-    for name, source, line in wanted:
-        if name not in by_name:
-            if source is not None:
-                raise DataError(f"sequence {name!r} not found under {root}", source, line)
-            raise DataError(f"sequence {name!r} (from --sequences) not found", root)
-        selected += [p for p in by_name[name] if p not in selected]
-    return selected
+        for name in sequences:
+            if name not in names:
+                raise DataError(f"sequence {name!r} (from --sequences) not found", root)
+        found = [p for p in found if p.name in set(sequences)]
+    return found

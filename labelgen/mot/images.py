@@ -28,7 +28,9 @@ def load_rgb(path: Path, expected_size: tuple[int, int] | None = None) -> np.nda
         if not data.startswith(JPEG_SOI):
             raise DataError("corrupt JPEG: no start-of-image marker", path)
         # OpenCV decodes a truncated JPEG into a grey-filled image with only a warning on stderr.
-        if JPEG_EOI not in data[-64:]:
+        # Entropy-coded data byte-stuffs 0xFF, so FFD9 near the end is the real end marker;
+        # some writers pad after it, hence the 4 KiB look-back.
+        if JPEG_EOI not in data[-4096:]:
             raise DataError("truncated JPEG: no end-of-image marker", path)
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if image is None:

@@ -55,9 +55,13 @@ def read_seqinfo(path: Path) -> SeqInfo:
     def number(key: str, kind: type) -> int | float:
         raw = section[key].strip()
         try:
-            value = kind(float(raw)) if kind is float else kind(raw)
+            value = float(raw)
         except ValueError:
             raise DataError(f"{key}={raw!r} is not a number", path) from None
+        if kind is int and math.isfinite(value):
+            if value != int(value):
+                raise DataError(f"{key}={raw!r} is not a whole number", path)
+            value = int(value)
         if not math.isfinite(value):
             raise DataError(f"{key}={raw!r} is not a finite number", path)
         if value <= 0:

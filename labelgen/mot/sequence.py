@@ -1,10 +1,10 @@
 """One MOT sequence on disk: its metadata, its images, and its filtered gt boxes per frame.
 
-Frame numbering rule: gt frame numbers are 1-based. When the image names are numbers whose
-smallest is 1 (MOT17 ``000001.jpg``, DanceTrack ``00000001.jpg``) a frame's number is its
-image's number, so a gap in the images stays a gap. Otherwise (QuadTrack-style names that
-start at ``000000.jpg``, or non-numeric names) gt frame k is the k-th image of the sorted
-image directory.
+Frame numbering rule: gt frame numbers are 1-based. When the image names are distinct numbers
+of at least 1 (MOT17 ``000001.jpg``, DanceTrack ``00000001.jpg``) a frame's number is its
+image's number, so a gap in the images stays a gap (and images starting after 1 are reported).
+Otherwise (QuadTrack-style names that start at ``000000.jpg``, or non-numeric names) gt frame
+k is the k-th image of the sorted image directory.
 """
 
 from __future__ import annotations
@@ -117,6 +117,11 @@ class Sequence:
             box_filter=box_filter,
             gt_path=gt_path if gt_path.is_file() else None,
         )
+        if numbering == "name" and numbers[0] > 1:
+            seq._problem(
+                f"images start at {images[0].name}, not at frame 1: frame numbers follow the image names",
+                image_dir,
+            )
         if len(images) < info.seq_length:
             seq._problem(
                 f"seqLength={info.seq_length} but only {len(images)} images in {info.im_dir}/ "
@@ -169,11 +174,12 @@ class Sequence:
             "no image for frame",
             f"frame number has no image (images cover frames up to {last}), row dropped",
         )
-        # Duplicated (frame, track id): keep the first occurrence, drop the rest.
-        key = gt.frame * (1 << 32) + gt.track_id
+        # Duplicated (frame, track id) among the rows still kept: keep the first, drop the rest.
+        alive = np.flatnonzero(keep)
+        key = gt.frame[alive] * (1 << 32) + gt.track_id[alive]
         order = np.argsort(key, kind="stable")
         dup = np.zeros(len(gt), bool)
-        dup[order[1:]] = key[order[1:]] == key[order[:-1]]
+        dup[alive[order[1:]]] = key[order[1:]] == key[order[:-1]]
         drop(dup, "duplicate (frame, id)", "duplicate (frame, track id), later row dropped")
 
         flt = self.box_filter
@@ -181,7 +187,8 @@ class Sequence:
             drop(gt.flag == 0, "ignore flag")
         if flt.classes is not None:
             drop(~np.isin(gt.cls, list(flt.classes)), "class filter")
-        drop(gt.visibility < flt.min_visibility, "visibility")
+        if flt.min_visibility > 0:  # MOT15-style gt has visibility -1: only filter when asked
+            drop(gt.visibility < flt.min_visibility, "visibility")
 
         x0 = np.clip(gt.xywh[:, 0], 0, width)
         y0 = np.clip(gt.xywh[:, 1], 0, height)
@@ -249,7 +256,7 @@ def _frame_numbers(images: list[Path]) -> tuple[np.ndarray, str]:
     stems = [p.stem for p in images]
     if all(s.isdigit() for s in stems):
         numbers = np.array([int(s) for s in stems], dtype=np.int64)
-        if numbers.min() == 1 and np.unique(numbers).size == numbers.size:
+        if numbers.min() >= 1 and np.unique(numbers).size == numbers.size:
             order = np.argsort(numbers, kind="stable")
             if np.any(order != np.arange(len(images))):  # names of unequal width sort wrongly as text
                 raise DataError("image names are numbers of unequal width; rename with zero padding", images[0].parent)
