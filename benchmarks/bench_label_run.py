@@ -50,8 +50,8 @@ def main() -> None:
         for label, cfg in (
             ("labels only", RunConfig(depth="file", segmenter="box")),
             ("--save-depth (gzip)", RunConfig(depth="file", segmenter="box", save_depth=True)),
-            ("--save-depth (lzf)", RunConfig(depth="file", segmenter="box", save_depth=True, compression="lzf")),
-            ("--save-depth (none)", RunConfig(depth="file", segmenter="box", save_depth=True, compression="none")),
+            ("--save-depth (lzf)", RunConfig(depth="file", segmenter="box", save_depth=True, depth_compression="lzf")),
+            ("--save-depth (none)", RunConfig(depth="file", segmenter="box", save_depth=True, depth_compression="none")),
         ):
             _, size = timed_run(root, Path(tmp) / "size", cfg, 1)
             print(f"{label:<28} {size / args.frames:>12.0f}")

@@ -10,6 +10,7 @@ from pathlib import Path
 import click
 
 from labelgen import __version__
+from labelgen.cli_consume import export_coco_command, preview_command
 from labelgen.errors import LabelgenError
 
 log = logging.getLogger("labelgen")
@@ -167,11 +168,13 @@ def teachers() -> None:
 @click.option("--save-depth", is_flag=True, help="Also store the stitched depth map of every frame (float16).")
 @click.option("--keep-overlaps", is_flag=True, help="Let overlapping masks share pixels (default: the nearest instance takes them).")
 @click.option("--device", default="cpu", show_default=True, type=click.Choice(["cpu", "cuda"]), help="Where teachers run.")
-@click.option("--compression", default="gzip", show_default=True, type=click.Choice(["gzip", "lzf", "none"]), help="HDF5 compression of depth/feature maps (gzip and lzf need no plugin).")
+@click.option("--depth-compression", default="gzip", show_default=True, type=click.Choice(["gzip", "lzf", "none"]), help="HDF5 compression of --save-depth maps (gzip and lzf need no plugin).")
+@click.option("--feature-compression", default="none", show_default=True, type=click.Choice(["gzip", "lzf", "none"]), help="HDF5 compression of feature maps (float16 features barely compress; gzip reads ~10x slower).")
 @click.option("--force", is_flag=True, help="Redo shards that are already complete with the same configuration.")
 @click.option("--summary-json", type=click.Path(path_type=Path), help="Also write the run summary as JSON here.")
 @_filter_options
-def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, keep_overlaps, device, compression,
+def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, keep_overlaps, device,
+        depth_compression, feature_compression,
         force, summary_json, seqmap, sequences, keep_ignored, classes, min_visibility, min_size, strict) -> None:
     """Write soft depth labels (and teacher features) for every sequence under ROOT.
 
@@ -189,7 +192,8 @@ def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, k
         features=tuple(_names(features) or ()),
         save_depth=save_depth,
         keep_overlaps=keep_overlaps,
-        compression=compression,
+        depth_compression=depth_compression,
+        feature_compression=feature_compression,
         box_filter=_box_filter(keep_ignored, classes, min_visibility, min_size),
     )
     summary = run_dataset(
@@ -287,18 +291,8 @@ def demo(out_dir: Path, num_frames: int, seed: int) -> None:
     click.echo(f"Shards: {out_dir / 'shards'}/<segmenter>/DEMO-01.h5   (try: labelgen inspect {rows[-2].shard})")
 
 
-def _register_optional_commands() -> None:
-    try:
-        from labelgen import cli_consume
-    except ImportError:
-        return
-    for name in ("export_coco_command", "preview_command"):
-        command = getattr(cli_consume, name, None)
-        if command is not None:
-            main.add_command(command)
-
-
-_register_optional_commands()
+main.add_command(export_coco_command)
+main.add_command(preview_command)
 
 if __name__ == "__main__":
     main()

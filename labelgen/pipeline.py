@@ -41,12 +41,14 @@ class RunConfig:
     features: tuple[str, ...] = ()
     save_depth: bool = False
     keep_overlaps: bool = False
-    compression: str = "gzip"
+    depth_compression: str = "gzip"
+    feature_compression: str = "none"
     box_filter: BoxFilter = field(default_factory=BoxFilter)
 
     def __post_init__(self) -> None:
-        if self.compression not in COMPRESSIONS:
-            raise ConfigError(f"unknown compression {self.compression!r}; choose from {', '.join(COMPRESSIONS)}")
+        for value in (self.depth_compression, self.feature_compression):
+            if value not in COMPRESSIONS:
+                raise ConfigError(f"unknown compression {value!r}; choose from {', '.join(COMPRESSIONS)}")
 
     def config_hash(self) -> str:
         """Stable SHA-256 over the typed, defaulted teacher options and the run settings."""
@@ -61,7 +63,8 @@ class RunConfig:
             "features": list(self.features),
             "save_depth": self.save_depth,
             "keep_overlaps": self.keep_overlaps,
-            "compression": self.compression,
+            "depth_compression": self.depth_compression,
+            "feature_compression": self.feature_compression,
             "box_filter": self.box_filter.describe(),
         }
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
@@ -158,7 +161,7 @@ def label_sequence(
     samples: list[np.ndarray] = []
     instances = flagged = 0
     depth_teacher.start_sequence()
-    with ShardWriter(out_path, seq.num_frames, config.compression) as writer:
+    with ShardWriter(out_path, seq.num_frames, config.depth_compression, config.feature_compression) as writer:
         for win in windows:
             images = np.stack([cache.get(i) for i in win.indices])
             frames = [seq.frame_at(i) for i in win.indices]

@@ -199,6 +199,35 @@ class Shard:
         )
 
 
+ImageRoot = str | Path | Mapping[str, str | Path] | None
+
+
+def find_sequence_dir(sequence: str, source: str | None, image_root: ImageRoot = None) -> Path | None:
+    """The folder holding ``sequence``'s images, or None if it cannot be found.
+
+    ``image_root`` is a split folder containing ``<sequence>/`` or a mapping sequence name ->
+    sequence folder; without it (or if the sequence is not there) the shard's ``source``
+    attribute (the sequence folder at labelling time) is used when it still exists.
+    """
+    if isinstance(image_root, Mapping):
+        given = image_root.get(sequence)
+        if given is not None and Path(given).is_dir():
+            return Path(given)
+    elif image_root is not None and (Path(image_root) / sequence).is_dir():
+        return Path(image_root) / sequence
+    if source and Path(source).is_dir():
+        return Path(source)
+    return None
+
+
+def image_size(attrs: Mapping[str, Any], path: str | Path) -> tuple[int, int]:
+    """(width, height) in pixels from a shard's ``image_size`` attribute."""
+    size = attrs.get("image_size")
+    if size is None or len(size) != 2:
+        raise ShardError(f"{path}: attribute image_size (width, height) is missing or malformed")
+    return int(size[0]), int(size[1])
+
+
 def open_shard(path: str | Path) -> Shard:
     """Open a shard for reading (see schemas/shard_v1.md for the layout)."""
     return Shard(Path(path))

@@ -59,12 +59,17 @@ class ShardWriter:
     manager so that an exception removes the partial file.
     """
 
-    def __init__(self, path: Path, num_frames: int, compression: str = "gzip") -> None:
+    def __init__(
+        self, path: Path, num_frames: int, depth_compression: str = "gzip", feature_compression: str = "none"
+    ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.partial_path = self.path.with_name(f".{self.path.name}.{os.getpid()}.partial")
         self.num_frames = num_frames
-        self._compression = compression_kwargs(compression)
+        # Measured (benchmarks/): gzip shrinks float16 depth maps ~40x, but float16 features only
+        # ~15% while reading them ~10x slower, and the trainer reads features every step.
+        self._depth_compression = compression_kwargs(depth_compression)
+        self._feature_compression = compression_kwargs(feature_compression)
         self._file = h5py.File(self.partial_path, "w")
         self._cols = _Columns()
         self._frame_numbers: list[int] = []
@@ -120,7 +125,7 @@ class ShardWriter:
         if depth is not None:
             if self._depth_ds is None:
                 self._depth_ds = self._file.create_dataset(
-                    "depth", (self.num_frames, *depth.shape), np.float16, chunks=(1, *depth.shape), **self._compression
+                    "depth", (self.num_frames, *depth.shape), np.float16, chunks=(1, *depth.shape), **self._depth_compression
                 )
             self._depth_ds[index] = depth.astype(np.float16)
         for name, (data, stride) in (features or {}).items():
@@ -128,7 +133,7 @@ class ShardWriter:
             if ds is None:
                 ds = self._file.create_dataset(
                     f"features/{name}", (self.num_frames, *data.shape), np.float16,
-                    chunks=(1, *data.shape), **self._compression,
+                    chunks=(1, *data.shape), **self._feature_compression,
                 )
                 ds.attrs["stride"] = float(stride)
                 self._feature_ds[name] = ds

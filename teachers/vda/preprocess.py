@@ -10,15 +10,15 @@ channels-first. Output: depth maps are resized back to the frame size bilinearly
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from teachers.vda.model import PATCH_SIZE
+from teachers.imaging import PATCH as PATCH_SIZE
+from teachers.imaging import network_size, normalised_input
 
-IMAGENET_MEAN = np.array([0.485, 0.456, 0.406])
-IMAGENET_STD = np.array([0.229, 0.224, 0.225])
+__all__ = ["effective_input_size", "network_size", "prepare_frames", "resize_depth"]
+
 _WIDEST_RATIO = 1.78  # frames with a longer/shorter side ratio above this get a smaller input size
 
 
@@ -35,28 +35,9 @@ def effective_input_size(height: int, width: int, input_size: int = 518) -> int:
     return input_size
 
 
-def _multiple_of_patch(x: float, minimum: int) -> int:
-    """x rounded to the nearest multiple of 14 (numpy rounding), rounded up instead if below ``minimum``."""
-    y = int(np.round(x / PATCH_SIZE) * PATCH_SIZE)
-    if y < minimum:
-        y = int(np.ceil(x / PATCH_SIZE) * PATCH_SIZE)
-    return y
-
-
-def network_size(height: int, width: int, input_size: int = 518) -> tuple[int, int]:
-    """(h, w) network input for a height x width frame: aspect kept, both sides >= input_size, multiples of 14."""
-    scale = max(input_size / height, input_size / width)
-    return _multiple_of_patch(scale * height, input_size), _multiple_of_patch(scale * width, input_size)
-
-
 def prepare_frames(frames: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
     """RGB uint8 frames (T, H, W, 3) -> normalised float32 network input (T, 3, h, w) for size (h, w)."""
-    height, width = size
-    out = np.empty((len(frames), 3, height, width), dtype=np.float32)
-    for i, frame in enumerate(frames):
-        image = cv2.resize(frame.astype(np.float32) / 255.0, (width, height), interpolation=cv2.INTER_CUBIC)
-        out[i] = ((image - IMAGENET_MEAN) / IMAGENET_STD).transpose(2, 0, 1)
-    return torch.from_numpy(out)
+    return torch.from_numpy(normalised_input(frames, size))
 
 
 def resize_depth(depth: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:

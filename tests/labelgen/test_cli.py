@@ -16,7 +16,7 @@ def runner():
 def test_help_explains_the_commands(runner):
     res = runner.invoke(main, ["--help"])
     assert res.exit_code == 0
-    for command in ("datasets", "teachers", "run", "inspect", "validate", "demo"):
+    for command in ("datasets", "teachers", "run", "inspect", "validate", "demo", "export-coco", "preview"):
         assert command in res.output
     res = runner.invoke(main, ["run", "--help"])
     assert "--window" in res.output and "NAME[:key=value" in res.output

@@ -1,6 +1,5 @@
 """The label job end to end: shards, exact labels on the synthetic sample, safe writing, reruns."""
 
-from pathlib import Path
 
 import h5py
 import numpy as np

@@ -1,0 +1,320 @@
+"""Training-time access to shards: a PyTorch ``Dataset`` of frame windows, and its collate.
+
+:class:`ShardWindowDataset` yields windows of ``window`` (B) consecutive frames of one sequence,
+starting every ``stride`` (S) frames (the paper's loader: B=2/S=1, or B=4/S=2). Windows start at
+0, S, 2S, ... while B frames remain, so they never cross sequences; when (F - B) is not a
+multiple of S the last few frames start no window. A sequence shorter than B gives one window
+of all its frames (``short="whole"``, the default) or none (``short="skip"``).
+
+A sample is ``{"sequence": str, "shard": str, "frames": [frame, ...]}``; each frame is a dict:
+
+* ``image`` (only with ``images=True``): (3, H, W) RGB, uint8 or float32 in [0, 1]
+  (``image_dtype``), resized to ``resize`` = (width, height) if given;
+* ``boxes`` (N, 4) float32 x, y, w, h in original image pixels (as in the shard, unchanged by
+  ``resize``); ``boxes_cxcywh`` (N, 4) float32 centre x, centre y, w, h divided by the image
+  width/height (what DETR-family losses use; invariant to resizing);
+* ``track_ids``, ``classes`` (N,) int64 (gt MOT classes); ``visibility`` (N,) float32;
+* ``depth``, ``depth_median`` (N,) float32 in units of the shard's ``depth_kind`` (NaN = no
+  valid depth); ``depth_norm`` (N,) float32 in [0, 1], 0 = near, with the sequence's constants;
+* ``depth_hist`` (N, 10) float32; ``mask_pixels`` (N,) int32; ``flags`` (N,) uint8;
+* ``features``: ``{name: (C, h, w) float16}`` for the names asked for;
+* ``depth_map`` (only with ``depth_maps=True``): (h, w) float32 teacher depth;
+* ``sequence``, ``frame`` (gt frame number), ``frame_index`` (row in the shard), ``image_path``
+  (relative to the sequence folder), ``orig_size`` and ``size`` (2,) int64 (height, width)
+  before and after ``resize``.
+
+HDF5 handles are opened lazily, in the process that reads: the dataset holds only paths and a
+small per-shard index (frame numbers, image names, instance offsets, attributes), and opens a
+shard on its first ``__getitem__`` in a process (tracked by pid), so it works with
+``DataLoader(num_workers > 0)`` under fork or spawn.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import cv2
+import h5py
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from labelgen.errors import ConfigError, ShardError
+from labelgen.shard.reader import ImageRoot, find_sequence_dir, image_size
+from labelgen.labels import normalise
+from labelgen.mot.images import load_rgb
+from labelgen.shard.reader import open_shard
+from teachers.base import DepthKind
+
+LABEL_COLUMNS = (
+    "frame", "track_id", "box", "class", "visibility", "depth", "depth_median", "mask_pixels", "depth_hist", "flags",
+)
+SHORT_POLICIES = ("whole", "skip")
+IMAGE_DTYPES = ("uint8", "float32")
+
+
+def window_starts(num_frames: int, window: int, stride: int, short: str = "whole") -> list[tuple[int, int]]:
+    """(start row, length) of each window of a sequence of ``num_frames`` frames."""
+    if window < 1 or stride < 1:
+        raise ConfigError(f"window and stride must be >= 1, got window={window}, stride={stride}")
+    if short not in SHORT_POLICIES:
+        raise ConfigError(f"unknown short-sequence policy {short!r}; choose from {', '.join(SHORT_POLICIES)}")
+    if num_frames < window:
+        return [(0, num_frames)] if short == "whole" and num_frames > 0 else []
+    return [(s, window) for s in range(0, num_frames - window + 1, stride)]
+
+
+def read_frame_labels(h5: h5py.File, start: int, count: int) -> dict[str, np.ndarray]:
+    """The ``instances`` rows [start, start + count) of an open shard, one array per column."""
+    group = h5["instances"]
+    return {name: group[name][start:start + count] for name in LABEL_COLUMNS}
+
+
+@dataclass(frozen=True)
+class ShardIndex:
+    """What a dataset keeps of one shard: small, picklable, no open file."""
+
+    path: Path
+    sequence: str
+    depth_kind: DepthKind
+    norm: tuple[float, float]  # (depth_norm_low, depth_norm_high)
+    image_size: tuple[int, int]  # (width, height) pixels
+    frame: np.ndarray  # (F,) int32 gt frame numbers
+    image: tuple[str, ...]  # (F,) image paths relative to the sequence folder
+    instance_start: np.ndarray  # (F,) int64
+    instance_count: np.ndarray  # (F,) int64
+    feature_names: tuple[str, ...]
+    has_depth: bool
+    source: str | None  # sequence folder at labelling time (``source`` attribute), if recorded
+
+    @classmethod
+    def read(cls, path: str | Path) -> "ShardIndex":
+        with open_shard(path) as shard:
+            attrs = shard.attrs
+            frames = shard.frames
+            for key in ("depth_kind", "depth_norm_low", "depth_norm_high"):
+                if key not in attrs:
+                    raise ShardError(f"{shard.path}: attribute {key} is missing")
+            return cls(
+                path=shard.path,
+                sequence=shard.sequence,
+                depth_kind=shard.depth_kind,
+                norm=shard.norm,
+                image_size=image_size(attrs, shard.path),
+                frame=frames["frame"],
+                image=tuple(str(s) for s in frames["image"]),
+                instance_start=frames["instance_start"],
+                instance_count=frames["instance_count"],
+                feature_names=tuple(shard.feature_names),
+                has_depth=shard.has_depth,
+                source=attrs.get("source"),
+            )
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.frame.shape[0])
+
+
+class ShardWindowDataset(Dataset):
+    """Windows of ``window`` consecutive frames every ``stride`` frames over one or many shards.
+
+    ``features`` names feature maps every shard must hold. With ``images=True`` each frame's
+    image is read from ``image_root/<sequence>/<image>`` (``image_root``: split folder, or a
+    mapping sequence name -> sequence folder), else from the shard's ``source`` folder.
+    See the module docstring for the sample layout.
+    """
+
+    def __init__(
+        self,
+        shards: str | Path | Sequence[str | Path],
+        window: int = 2,
+        stride: int = 1,
+        *,
+        short: str = "whole",
+        features: Sequence[str] = (),
+        depth_maps: bool = False,
+        images: bool = False,
+        image_root: ImageRoot = None,
+        resize: tuple[int, int] | None = None,
+        image_dtype: str = "uint8",
+    ) -> None:
+        paths = [shards] if isinstance(shards, (str, Path)) else list(shards)
+        if not paths:
+            raise ConfigError("ShardWindowDataset needs at least one shard")
+        if image_dtype not in IMAGE_DTYPES:
+            raise ConfigError(f"unknown image_dtype {image_dtype!r}; choose from {', '.join(IMAGE_DTYPES)}")
+        if resize is not None and (len(resize) != 2 or min(resize) < 1):
+            raise ConfigError(f"resize must be (width, height) >= 1, got {resize!r}")
+        if resize is not None and not images:
+            raise ConfigError("resize applies to images: pass images=True with it")
+        self.window, self.stride = window, stride
+        self.features = tuple(features)
+        self.depth_maps = depth_maps
+        self.images = images
+        self.resize = tuple(resize) if resize is not None else None
+        self.image_dtype = image_dtype
+        self.shards = [ShardIndex.read(p) for p in paths]
+        self.sequence_dirs: list[Path | None] = []
+        for idx in self.shards:
+            missing = [f for f in self.features if f not in idx.feature_names]
+            if missing:
+                raise ShardError(
+                    f"{idx.path}: no feature {', '.join(missing)} (has: {', '.join(idx.feature_names) or 'none'})"
+                )
+            if depth_maps and not idx.has_depth:
+                raise ShardError(f"{idx.path}: no depth maps (the shard was written without --save-depth)")
+            seq_dir = find_sequence_dir(idx.sequence, idx.source, image_root) if images else None
+            if images and seq_dir is None:
+                raise ConfigError(
+                    f"{idx.path}: cannot find the images of sequence {idx.sequence}: pass image_root "
+                    f"(a folder containing {idx.sequence}/, or a mapping to the sequence folder)"
+                )
+            self.sequence_dirs.append(seq_dir)
+        rows = [
+            (s, start, length)
+            for s, idx in enumerate(self.shards)
+            for start, length in window_starts(idx.num_frames, window, stride, short)
+        ]
+        self._windows = np.asarray(rows, np.int64).reshape(-1, 3)  # (windows, 3): shard, start, length
+        self._files: dict[int, h5py.File] = {}
+        self._pid: int | None = None
+
+    def __len__(self) -> int:
+        return int(self._windows.shape[0])
+
+    def window_rows(self, index: int) -> tuple[int, list[int]]:
+        """(shard number, frame rows) of window ``index``."""
+        shard, start, length = (int(v) for v in self._windows[index])
+        return shard, list(range(start, start + length))
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        if not 0 <= index < len(self):
+            raise IndexError(f"window {index} out of range (dataset has {len(self)})")
+        shard, rows = self.window_rows(index)
+        h5 = self._file(shard)
+        return {
+            "sequence": self.shards[shard].sequence,
+            "shard": str(self.shards[shard].path),
+            "frames": [self._frame(shard, h5, row) for row in rows],
+        }
+
+    def _file(self, shard: int) -> h5py.File:
+        """This process's handle of shard ``shard``, opened on first use."""
+        pid = os.getpid()
+        if self._pid != pid:
+            # Handles inherited through fork belong to the parent: never read through them.
+            self._files = {}
+            self._pid = pid
+        h5 = self._files.get(shard)
+        if h5 is None:
+            path = self.shards[shard].path
+            try:
+                h5 = h5py.File(path, "r")
+            except OSError as exc:
+                raise ShardError(f"{path}: cannot open as HDF5: {exc}") from None
+            self._files[shard] = h5
+        return h5
+
+    def _frame(self, shard: int, h5: h5py.File, row: int) -> dict[str, Any]:
+        idx = self.shards[shard]
+        start, count = int(idx.instance_start[row]), int(idx.instance_count[row])
+        lab = read_frame_labels(h5, start, count)
+        if count and np.any(lab["frame"] != idx.frame[row]):
+            raise ShardError(f"{idx.path}: instance rows {start}..{start + count} are not all frame {idx.frame[row]}")
+        width, height = idx.image_size
+        x, y, w, h = lab["box"].T
+        cxcywh = np.stack([(x + w / 2) / width, (y + h / 2) / height, w / width, h / height], axis=1)
+        out: dict[str, Any] = {
+            "sequence": idx.sequence,
+            "frame": int(idx.frame[row]),
+            "frame_index": row,
+            "image_path": idx.image[row],
+            "orig_size": torch.tensor([height, width]),
+            "size": torch.tensor([height, width] if self.resize is None else [self.resize[1], self.resize[0]]),
+            "boxes": torch.from_numpy(lab["box"]),
+            "boxes_cxcywh": torch.from_numpy(cxcywh.astype(np.float32)),
+            "track_ids": torch.from_numpy(lab["track_id"].astype(np.int64)),
+            "classes": torch.from_numpy(lab["class"].astype(np.int64)),
+            "visibility": torch.from_numpy(lab["visibility"]),
+            "depth": torch.from_numpy(lab["depth"]),
+            "depth_norm": torch.from_numpy(normalise(lab["depth"], *idx.norm, idx.depth_kind)),
+            "depth_median": torch.from_numpy(lab["depth_median"]),
+            "depth_hist": torch.from_numpy(lab["depth_hist"]),
+            "mask_pixels": torch.from_numpy(lab["mask_pixels"]),
+            "flags": torch.from_numpy(lab["flags"]),
+            "features": {name: torch.from_numpy(h5[f"features/{name}"][row]) for name in self.features},
+        }
+        if self.depth_maps:
+            out["depth_map"] = torch.from_numpy(h5["depth"][row].astype(np.float32))
+        if self.images:
+            out["image"] = self._image(shard, row)
+        return out
+
+    def _image(self, shard: int, row: int) -> torch.Tensor:
+        seq_dir = self.sequence_dirs[shard]
+        assert seq_dir is not None  # checked in __init__
+        image = load_rgb(seq_dir / self.shards[shard].image[row], self.shards[shard].image_size)
+        if self.resize is not None and (image.shape[1], image.shape[0]) != self.resize:
+            shrink = self.resize[0] < image.shape[1]
+            image = cv2.resize(image, self.resize, interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+        tensor = torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))
+        return tensor.float().div_(255.0) if self.image_dtype == "float32" else tensor
+
+    def close(self) -> None:
+        """Close the shards this process opened."""
+        if self._pid == os.getpid():
+            for h5 in self._files.values():
+                h5.close()
+        self._files = {}
+
+    def __getstate__(self) -> dict[str, Any]:
+        # Open handles do not pickle (spawned workers); each process opens its own.
+        state = self.__dict__.copy()
+        state["_files"] = {}
+        state["_pid"] = None
+        return state
+
+
+def _pack(tensors: list[torch.Tensor]) -> list[torch.Tensor]:
+    """The same values as views of one new storage (so a worker ships one segment, not many)."""
+    flat = torch.cat([t.reshape(-1) for t in tensors])
+    return [view.view(t.shape) for view, t in zip(flat.split([t.numel() for t in tensors]), tensors)]
+
+
+def collate_windows(batch: list[dict[str, Any]]) -> tuple[torch.Tensor | list[torch.Tensor] | None, list[dict[str, Any]]]:
+    """A batch of windows -> (images, targets) over its B·T frames, window by window.
+
+    ``images`` is a (B·T, 3, H, W) tensor when every image has the same size, else a list of
+    (3, H, W) tensors, or None when the dataset loads no images. ``targets`` holds one dict per
+    frame (the frame dict without ``image``), with ``window_index`` (which window of the batch)
+    and ``window_offset`` (position in that window) added. The label tensors of one key are
+    views of one storage per batch: DataLoader workers then pass a few shared-memory segments
+    per batch instead of one per tensor (2-3x less transfer overhead for labels).
+    """
+    images: list[torch.Tensor] = []
+    targets: list[dict[str, Any]] = []
+    for w, sample in enumerate(batch):
+        for t, frame in enumerate(sample["frames"]):
+            target = dict(frame)
+            image = target.pop("image", None)
+            if image is not None:
+                images.append(image)
+            target["window_index"] = w
+            target["window_offset"] = t
+            targets.append(target)
+    if targets:
+        for key in [k for k, v in targets[0].items() if isinstance(v, torch.Tensor)]:
+            tensors = [target[key] for target in targets]
+            if len({t.dtype for t in tensors}) == 1:
+                for target, packed in zip(targets, _pack(tensors)):
+                    target[key] = packed
+    if not images:
+        return None, targets
+    if len(images) != len(targets):
+        raise ValueError(f"{len(images)} of {len(targets)} frames have an image; mix no image-less samples")
+    if all(im.shape == images[0].shape for im in images):
+        return torch.stack(images), targets
+    return images, targets

@@ -1,0 +1,108 @@
+"""Depth Anything V2 (per-frame relative disparity) through transformers.
+
+The model is loaded with ``AutoModelForDepthEstimation.from_pretrained`` from a local model
+directory or from a hub id already in the local Hugging Face cache: loading is offline unless
+``HF_HUB_OFFLINE`` is set to a false value (``0``/``false``/``no``/``off``).
+
+Preprocessing follows the official Depth Anything V2 ``infer_image``: RGB scaled to [0, 1],
+resized keeping the aspect ratio so that both sides are at least ``input_size`` and multiples
+of 14 (cv2 bicubic), ImageNet mean/std. The predicted disparity is resized back to the frame
+size with bilinear ``align_corners=True`` interpolation.
+
+Features are the four outputs of the DPT neck's fusion stage, named after the official
+``path_1``..``path_4``: ``neck_4`` is the coarsest (stride 14) and ``neck_1`` the finest
+(stride 1.75, the map the depth head reads). Each has ``fusion_hidden_size`` channels.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, Mapping, Sequence
+
+import numpy as np
+
+from labelgen.errors import ConfigError
+from teachers.base import DepthKind, DepthPrediction, DepthTeacher, FeatureMap, Option, WindowInput, sha256_dir
+from teachers.hf import load_pretrained, resolve_model_dir
+from teachers.imaging import PATCH, network_size, normalised_input
+
+
+def preprocess(images: np.ndarray, input_size: int) -> np.ndarray:
+    """(T, H, W, 3) uint8 RGB -> (T, 3, h, w) float32 network input (see teachers.imaging.network_size)."""
+    return normalised_input(images, network_size(images.shape[1], images.shape[2], input_size))
+
+
+class DepthAnythingV2Teacher(DepthTeacher):
+    """Per-frame Depth Anything V2; ``predict`` returns (T, H, W) float32 relative disparity."""
+
+    name = "depth-anything-v2"
+    description = "Depth Anything V2 (transformers), per-frame relative disparity, DPT neck features"
+    kind = DepthKind.RELATIVE_DISPARITY
+    options: ClassVar[Mapping[str, Option]] = {
+        "model": Option(str, "depth-anything/Depth-Anything-V2-Small-hf", "local model dir or cached hub id"),
+        "input_size": Option(int, 518, "lower bound on the network input's short side (pixels)"),
+        "batch": Option(int, 8, "frames per forward pass"),
+    }
+    # Network-input pixels per cell of each fusion output (patch 14; reassemble x4, x2, x1, x0.5).
+    feature_strides: ClassVar[Mapping[str, float]] = {
+        "neck_1": PATCH / 8,
+        "neck_2": PATCH / 4,
+        "neck_3": PATCH / 2,
+        "neck_4": float(PATCH),
+    }
+
+    def __init__(self, device: str = "cpu", **options: Any) -> None:
+        super().__init__(device, **options)
+        import torch
+        from transformers import AutoModelForDepthEstimation
+
+        self.input_size = int(options["input_size"])
+        self.batch = int(options["batch"])
+        if self.input_size < PATCH or self.batch < 1:
+            raise ConfigError(f"teacher '{self.name}': need input_size >= {PATCH} and batch >= 1")
+        self.model_dir = resolve_model_dir(str(options["model"]), self.name)
+        self.model = load_pretrained(AutoModelForDepthEstimation, self.model_dir, self.name)
+        self.model.to(device).eval()
+        self._torch = torch
+        self._hash: str | None = None
+
+    def checkpoint_hashes(self) -> dict[str, str]:
+        if self._hash is None:
+            self._hash = sha256_dir(self.model_dir)
+        return {str(self.model_dir): self._hash}
+
+    def predict(self, window: WindowInput, features: Sequence[str] = ()) -> DepthPrediction:
+        torch = self._torch
+        unknown = sorted(set(features) - set(self.feature_strides))
+        if unknown:
+            raise ConfigError(
+                f"teacher '{self.name}': unknown feature(s) {', '.join(unknown)}; "
+                f"available: {', '.join(self.feature_strides)}"
+            )
+        height, width = window.images.shape[1:3]
+        order = ("neck_4", "neck_3", "neck_2", "neck_1")  # fusion-stage output order, coarse to fine
+        captured: list[Sequence[Any]] = []
+        hook = self.model.neck.register_forward_hook(lambda _m, _i, out: captured.append(out))
+        depths: list[np.ndarray] = []
+        feats: dict[str, list[np.ndarray]] = {name: [] for name in features}
+        on_cuda = torch.device(self.device).type == "cuda"
+        try:
+            for start in range(0, len(window.images), self.batch):
+                pixels = torch.from_numpy(preprocess(window.images[start : start + self.batch], self.input_size))
+                with torch.inference_mode(), torch.autocast("cuda", dtype=torch.float16, enabled=on_cuda):
+                    disparity = self.model(pixel_values=pixels.to(self.device)).predicted_depth
+                    disparity = torch.nn.functional.interpolate(
+                        disparity.float()[:, None], (height, width), mode="bilinear", align_corners=True
+                    )[:, 0]
+                depths.append(disparity.cpu().numpy())
+                fused = captured.pop()
+                for name in features:
+                    feats[name].append(fused[order.index(name)].cpu().numpy())
+        finally:
+            hook.remove()
+        return DepthPrediction(
+            depth=np.concatenate(depths).astype(np.float32, copy=False),
+            kind=self.kind,
+            features={
+                name: FeatureMap(np.concatenate(parts), self.feature_strides[name]) for name, parts in feats.items()
+            },
+        )

@@ -1,0 +1,154 @@
+"""SAM 2.1 and EdgeTAM box-prompted segmenters through transformers (image mode).
+
+Per frame: one image-encoder pass, then all the frame's boxes as one batched box prompt
+(chunked by ``box_batch`` only to bound memory), ``multimask_output=False``. The decoder's
+low-resolution logits are upsampled to the frame size (bilinear, half-pixel centres, as the
+SAM 2 post-processing does) one box at a time and only inside the box's region, then
+thresholded at logit 0, so no full-frame float mask is ever held for all boxes at once.
+
+Preprocessing mirrors the SAM 2 transforms: RGB in [0, 1], resized (bilinear, antialiased) to
+the model's square input (1024 for the released models), ImageNet mean/std; boxes (x0, y0, x0 + w, y0 + h) are rescaled
+to that square.
+
+EdgeTAM's RepViT-M1 encoder is built without timm: see :mod:`teachers.repvit`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, ClassVar, Mapping
+
+import numpy as np
+
+from labelgen.errors import ConfigError
+from teachers.base import MaskSet, Option, Segmenter, SegmentRequest, sha256_dir
+from teachers.hf import load_pretrained, resolve_model_dir
+from teachers.imaging import IMAGENET_MEAN, IMAGENET_STD
+from teachers.repvit import edgetam_config_dict, repvit_types
+
+def prompt_boxes(boxes: np.ndarray, height: int, width: int, input_size: int) -> np.ndarray:
+    """(N, 4) x, y, w, h image pixels -> (N, 4) float32 x0, y0, x1, y1 in the square network input."""
+    x0, y0, w, h = (boxes[:, i].astype(np.float64) for i in range(4))
+    sx, sy = input_size / width, input_size / height
+    return np.stack([x0 * sx, y0 * sy, (x0 + w) * sx, (y0 + h) * sy], axis=1).astype(np.float32)
+
+
+def preprocess(image: np.ndarray, input_size: int, device: str) -> Any:
+    """(H, W, 3) uint8 RGB -> (1, 3, S, S) float32 tensor on ``device`` (S = input_size)."""
+    import torch
+
+    pixels = torch.from_numpy(np.ascontiguousarray(image)).to(device).permute(2, 0, 1)[None].float() / 255.0
+    pixels = torch.nn.functional.interpolate(
+        pixels, (input_size, input_size), mode="bilinear", align_corners=False, antialias=True
+    )
+    mean = torch.tensor(IMAGENET_MEAN, dtype=torch.float32, device=device).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD, dtype=torch.float32, device=device).view(1, 3, 1, 1)
+    return (pixels - mean) / std
+
+
+def _axis_taps(out_len: int, in_len: int, start: int, stop: int, device: Any) -> tuple[Any, Any, Any]:
+    """Source indices (i0, i1) and weight of i1 for output cells start..stop-1 (half-pixel bilinear)."""
+    import torch
+
+    scale = float(np.float32(in_len) / np.float32(out_len))  # in float32, as torch computes it
+    src = ((torch.arange(start, stop, device=device, dtype=torch.float32) + 0.5) * scale - 0.5).clamp(min=0)
+    i0 = src.long().clamp(max=in_len - 1)
+    i1 = (i0 + 1).clamp(max=in_len - 1)
+    return i0, i1, (src - i0).clamp(0, 1)
+
+
+def upsample_crop(low: Any, out_hw: tuple[int, int], region: tuple[int, int, int, int]) -> Any:
+    """The ``region`` crop of ``low`` (h, w) bilinearly upsampled to ``out_hw``, computed for the region only.
+
+    Equals ``F.interpolate(low[None, None], out_hw, mode="bilinear", align_corners=False)[0, 0,
+    y0:y1, x0:x1]``; returns a (y1 - y0, x1 - x0) float tensor.
+    """
+    x0, y0, x1, y1 = region
+    ry0, ry1, wy = _axis_taps(out_hw[0], low.shape[0], y0, y1, low.device)
+    rx0, rx1, wx = _axis_taps(out_hw[1], low.shape[1], x0, x1, low.device)
+    rows = low[ry0] * (1 - wy)[:, None] + low[ry1] * wy[:, None]
+    return rows[:, rx0] * (1 - wx) + rows[:, rx1] * wx
+
+
+class _PromptSegmenter(Segmenter):
+    """Shared SAM 2 / EdgeTAM implementation; subclasses name the transformers model class."""
+
+    model_class: ClassVar[str] = ""
+
+    def __init__(self, device: str = "cpu", **options: Any) -> None:
+        super().__init__(device, **options)
+        import torch
+
+        self.box_batch = int(options["box_batch"])
+        if self.box_batch < 1:
+            raise ConfigError(f"teacher '{self.name}': box_batch must be >= 1, got {self.box_batch}")
+        self.model_dir = resolve_model_dir(str(options["model"]), self.name)
+        self.model = self._load(self.model_dir).to(device).eval()
+        self.input_size = int(self.model.config.prompt_encoder_config.image_size)
+        self._torch = torch
+        self._hash: str | None = None
+
+    def _load(self, model_dir: Path) -> Any:
+        import transformers
+
+        return load_pretrained(getattr(transformers, self.model_class), model_dir, self.name)
+
+    def checkpoint_hashes(self) -> dict[str, str]:
+        if self._hash is None:
+            self._hash = sha256_dir(self.model_dir)
+        return {str(self.model_dir): self._hash}
+
+    def segment_logits(self, request: SegmentRequest) -> list[np.ndarray]:
+        """Per box, the mask logits at full image resolution cropped to its region: (y1-y0, x1-x0) float32."""
+        torch = self._torch
+        if len(request) == 0:
+            return []
+        height, width = request.image.shape[:2]
+        boxes = torch.from_numpy(prompt_boxes(request.boxes, height, width, self.input_size)).to(self.device)
+        on_cuda = torch.device(self.device).type == "cuda"
+        crops: list[np.ndarray] = []
+        with torch.inference_mode(), torch.autocast("cuda", dtype=torch.float16, enabled=on_cuda):
+            embeddings = self.model.get_image_embeddings(preprocess(request.image, self.input_size, self.device))
+            for start in range(0, len(request), self.box_batch):
+                chunk = boxes[start : start + self.box_batch]
+                out = self.model(image_embeddings=embeddings, input_boxes=chunk[None], multimask_output=False)
+                low = out.pred_masks[0, :, 0].float()  # (n, s/4, s/4)
+                for j in range(low.shape[0]):
+                    region = request.region_of(start + j)
+                    crops.append(upsample_crop(low[j], (height, width), region).cpu().numpy())
+        return crops
+
+    def segment(self, request: SegmentRequest) -> MaskSet:
+        return MaskSet.empty_flags([logits > 0 for logits in self.segment_logits(request)])
+
+
+class Sam2Segmenter(_PromptSegmenter):
+    name = "sam2"
+    description = "SAM 2.1 (transformers Sam2Model), one batched box prompt per frame"
+    model_class = "Sam2Model"
+    options: ClassVar[Mapping[str, Option]] = {
+        "model": Option(str, "facebook/sam2.1-hiera-tiny", "local model dir or cached hub id"),
+        "box_batch": Option(int, 64, "boxes per decoder call (bounds memory)"),
+    }
+
+
+class EdgeTamSegmenter(_PromptSegmenter):
+    name = "edgetam"
+    description = "EdgeTAM (transformers EdgeTamModel, RepViT-M1 encoder), one batched box prompt per frame"
+    model_class = "EdgeTamModel"
+    options: ClassVar[Mapping[str, Option]] = {
+        "model": Option(str, "yonigozlan/EdgeTAM-hf", "local model dir or cached hub id"),
+        "box_batch": Option(int, 64, "boxes per decoder call (bounds memory)"),
+    }
+
+    def _load(self, model_dir: Path) -> Any:
+        from transformers import EdgeTamConfig, EdgeTamModel
+
+        repvit_types()  # registers the backbone's model type
+        try:
+            raw = json.loads((model_dir / "config.json").read_text())
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"teacher '{self.name}': cannot read {model_dir / 'config.json'}: {exc}") from None
+        config = EdgeTamConfig.from_dict(edgetam_config_dict(raw))
+        return load_pretrained(EdgeTamModel, model_dir, self.name, config=config)

@@ -1,0 +1,102 @@
+"""Tiny random transformers models for the HF teacher tests, saved with ``save_pretrained``.
+
+Sizes are chosen to run in well under a second per forward on a CPU; nothing is downloaded.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+SAM_INPUT = 256  # square network input of the tiny SAM 2 / EdgeTAM models
+SAM_FEATURE_SIZES = [[SAM_INPUT // 4] * 2, [SAM_INPUT // 8] * 2, [SAM_INPUT // 16] * 2]
+TINY_REPVIT = {"embed_dim": [8, 16, 24, 32], "depth": [1, 2, 1, 1]}
+
+
+def depth_anything_config() -> Any:
+    """A 4-layer DINOv2-S-shaped Depth Anything V2 config with 16-dim tokens."""
+    from transformers import DepthAnythingConfig
+
+    backbone = {
+        "model_type": "dinov2",
+        "image_size": 518,
+        "patch_size": 14,
+        "hidden_size": 16,
+        "num_hidden_layers": 4,
+        "num_attention_heads": 2,
+        "intermediate_size": 32,
+        "out_indices": [1, 2, 3, 4],
+        "reshape_hidden_states": False,
+    }
+    return DepthAnythingConfig(
+        backbone_config=backbone,
+        reassemble_hidden_size=16,
+        neck_hidden_sizes=[8, 8, 16, 16],
+        fusion_hidden_size=8,
+        head_hidden_size=4,
+    )
+
+
+def prompt_and_decoder(hidden: int) -> dict[str, Any]:
+    """Prompt-encoder and mask-decoder kwargs of a SAM 2 / EdgeTAM config at ``hidden`` channels."""
+    return {
+        "prompt_encoder_config": {"hidden_size": hidden, "image_size": SAM_INPUT, "patch_size": 16},
+        "mask_decoder_config": {
+            "hidden_size": hidden,
+            "mlp_dim": 2 * hidden,
+            "num_attention_heads": 2,
+            "iou_head_hidden_dim": hidden,
+        },
+        # Larger than the default 0.02 so that random mask logits are O(1), not O(1e-5).
+        "initializer_range": 0.3,
+    }
+
+
+def sam2_config() -> Any:
+    """A 5-block Hiera SAM 2 config at a 256 x 256 input (low-res masks 64 x 64)."""
+    from transformers import Sam2Config, Sam2HieraDetConfig, Sam2VisionConfig
+
+    hiera = Sam2HieraDetConfig(
+        hidden_size=8,
+        num_attention_heads=1,
+        image_size=[SAM_INPUT, SAM_INPUT],
+        blocks_per_stage=[1, 1, 2, 1],
+        embed_dim_per_stage=[8, 16, 32, 64],
+        num_attention_heads_per_stage=[1, 1, 1, 1],
+        window_size_per_stage=[8, 4, 4, 4],
+        global_attention_blocks=[3],
+        window_positional_embedding_background_size=[4, 4],
+    )
+    vision = Sam2VisionConfig(
+        backbone_config=hiera,
+        backbone_channel_list=[64, 32, 16, 8],
+        backbone_feature_sizes=SAM_FEATURE_SIZES,
+        fpn_hidden_size=32,
+    )
+    return Sam2Config(vision_config=vision, **prompt_and_decoder(32))
+
+
+def edgetam_config() -> Any:
+    """A tiny EdgeTAM config whose vision backbone is teachers.sam2's RepViT at tiny widths."""
+    from transformers import EdgeTamConfig, EdgeTamVisionConfig
+
+    from teachers.repvit import repvit_types
+
+    repvit_config, _ = repvit_types()
+    vision = EdgeTamVisionConfig(
+        backbone_config=repvit_config(**TINY_REPVIT),
+        backbone_channel_list=TINY_REPVIT["embed_dim"][::-1],
+        backbone_feature_sizes=SAM_FEATURE_SIZES,
+        fpn_hidden_size=32,
+    )
+    return EdgeTamConfig(vision_config=vision, **prompt_and_decoder(32))
+
+
+def save(model_class: Any, config: Any, path: Path, seed: int = 0) -> Path:
+    """Build ``model_class(config)`` with seeded random weights and ``save_pretrained`` it to ``path``."""
+    import torch
+
+    torch.manual_seed(seed)
+    model = model_class(config).eval()
+    model.save_pretrained(path)
+    return path
