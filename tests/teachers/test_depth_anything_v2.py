@@ -14,7 +14,7 @@ pytest.importorskip("transformers")
 
 import hf_tiny  # noqa: E402  (tests/teachers is on sys.path under pytest's default import mode)
 
-from labelgen.errors import ConfigError  # noqa: E402  (imports labelgen before teachers)
+from labelgen.errors import ConfigError  # noqa: E402
 from teachers.base import DepthKind, WindowInput, sha256_dir  # noqa: E402
 from teachers.depth_anything_v2 import DepthAnythingV2Teacher, preprocess  # noqa: E402
 from teachers.imaging import IMAGENET_MEAN, IMAGENET_STD, network_size  # noqa: E402

@@ -15,7 +15,7 @@ pytest.importorskip("transformers")
 
 import hf_tiny  # noqa: E402  (tests/teachers is on sys.path under pytest's default import mode)
 
-from labelgen.errors import ConfigError  # noqa: E402  (imports labelgen before teachers)
+from labelgen.errors import ConfigError  # noqa: E402
 from teachers.base import SegmentRequest, sha256_dir  # noqa: E402
 from teachers.registry import build_segmenter  # noqa: E402
 from teachers.imaging import IMAGENET_MEAN, IMAGENET_STD  # noqa: E402

@@ -11,7 +11,7 @@ torch = pytest.importorskip("torch")
 
 import vda_recipe  # noqa: E402  (tests/teachers is on sys.path under pytest's default import mode)
 
-from labelgen.errors import ConfigError  # noqa: E402  (imports labelgen before teachers)
+from labelgen.errors import ConfigError  # noqa: E402
 from teachers.base import DepthKind, WindowInput, sha256_file  # noqa: E402
 from teachers.registry import resolve  # noqa: E402
 from teachers.vda.adapter import VideoDepthAnythingTeacher  # noqa: E402

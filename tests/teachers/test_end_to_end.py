@@ -1,4 +1,4 @@
-"""``labelgen run`` with the transformers teachers (tiny random models) on the synthetic sequence."""
+"""``labelgen run`` with the real teachers (tiny random transformers models, VDA recipe weights) on the synthetic sequence."""
 
 from __future__ import annotations
 
@@ -11,12 +11,13 @@ pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
 import hf_tiny  # noqa: E402  (tests/teachers is on sys.path under pytest's default import mode)
+import vda_recipe  # noqa: E402
 from click.testing import CliRunner  # noqa: E402
 
-from labelgen import open_shard  # noqa: E402  (imports labelgen before teachers)
+from labelgen import open_shard  # noqa: E402
 from labelgen.cli import main  # noqa: E402
 from labelgen.shard.validate import validate_shard  # noqa: E402
-from teachers.base import sha256_dir  # noqa: E402
+from teachers.base import sha256_dir, sha256_file  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -58,3 +59,45 @@ def test_run_writes_valid_shards_with_hf_teachers(
         assert teachers["depth"]["checkpoints"] == {str(models["depth"]): sha256_dir(models["depth"])}
         assert teachers["segmenter"]["name"] == segmenter
         assert teachers["segmenter"]["checkpoints"] == {str(models[segmenter]): sha256_dir(models[segmenter])}
+
+
+@pytest.fixture(scope="module")
+def vda_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    import torch
+
+    path = tmp_path_factory.mktemp("vda") / "video_depth_anything_vits.pth"
+    torch.save(vda_recipe.state_dict(), path)
+    return path
+
+
+@pytest.mark.parametrize("mode, window, stride", [("engine", 4, 2), ("official", 32, 22)])
+def test_run_with_vda_and_sam2_stores_vda_features(
+    mode: str, window: int, stride: int, vda_checkpoint: Path, models: dict[str, Path], demo_root: Path,
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    out = tmp_path / "shards"
+    args = [
+        "run", str(demo_root), "--out", str(out),
+        "--depth", f"vda:checkpoint={vda_checkpoint},size=vits,input_size=70,mode={mode}",
+        "--segmenter", f"sam2:model={models['sam2']}",
+        "--window", str(window), "--stride", str(stride), "--features", "layer_2,layer_3,layer_4", "--save-depth",
+    ]  # fmt: skip
+    result = CliRunner().invoke(main, args, catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    shard_path = out / "DEMO-01.h5"
+    assert validate_shard(shard_path) == []
+    with open_shard(shard_path) as shard:
+        assert shard.depth_kind.value == "relative_disparity"
+        assert shard.num_frames == 10
+        # 160x120 frames at input_size 70 -> a 70x98 network input (multiples of 14, aspect kept)
+        assert {n: shard.h5[f"features/{n}"].shape for n in shard.feature_names} == {
+            "layer_2": (10, 96, 10, 14), "layer_3": (10, 192, 5, 7), "layer_4": (10, 384, 3, 4),
+        }
+        assert [shard.feature_stride(n) for n in ("layer_2", "layer_3", "layer_4")] == [7.0, 14.0, 28.0]
+        assert shard.depth(0).shape == (120, 160)
+        teachers = shard.attrs["teachers"]
+        assert teachers["depth"]["checkpoints"] == {str(vda_checkpoint): sha256_file(vda_checkpoint)}
+        assert teachers["depth"]["stand_in"] is False and teachers["segmenter"]["stand_in"] is False
+        expected_windows = 4 if mode == "engine" else 1  # engine: starts 0, 2, 4, 6; official: range(0, 10, 22)
+        assert len(shard.attrs["window_scale"]) == expected_windows
