@@ -71,6 +71,13 @@ def upsample_crop(low: Any, out_hw: tuple[int, int], region: tuple[int, int, int
     return rows[:, rx0] * (1 - wx) + rows[:, rx1] * wx
 
 
+def _prompt_options(default_model: str) -> Mapping[str, Option]:
+    return {
+        "model": Option(str, default_model, "local model dir or cached hub id"),
+        "box_batch": Option(int, 64, "boxes per decoder call (bounds memory)"),
+    }
+
+
 class _PromptSegmenter(Segmenter):
     """Shared SAM 2 / EdgeTAM implementation; subclasses name the transformers model class."""
 
@@ -127,20 +134,14 @@ class Sam2Segmenter(_PromptSegmenter):
     name = "sam2"
     description = "SAM 2.1 (transformers Sam2Model), one batched box prompt per frame"
     model_class = "Sam2Model"
-    options: ClassVar[Mapping[str, Option]] = {
-        "model": Option(str, "facebook/sam2.1-hiera-tiny", "local model dir or cached hub id"),
-        "box_batch": Option(int, 64, "boxes per decoder call (bounds memory)"),
-    }
+    options = _prompt_options("facebook/sam2.1-hiera-tiny")
 
 
 class EdgeTamSegmenter(_PromptSegmenter):
     name = "edgetam"
     description = "EdgeTAM (transformers EdgeTamModel, RepViT-M1 encoder), one batched box prompt per frame"
     model_class = "EdgeTamModel"
-    options: ClassVar[Mapping[str, Option]] = {
-        "model": Option(str, "yonigozlan/EdgeTAM-hf", "local model dir or cached hub id"),
-        "box_batch": Option(int, 64, "boxes per decoder call (bounds memory)"),
-    }
+    options = _prompt_options("yonigozlan/EdgeTAM-hf")
 
     def _load(self, model_dir: Path) -> Any:
         from transformers import EdgeTamConfig, EdgeTamModel

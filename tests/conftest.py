@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -27,3 +28,10 @@ def demo_root(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("demo")
     make_demo_sequence(root, num_frames=10, width=160, height=120, num_people=6, seed=3)
     return root
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    # Locally a missing ../shared only skips the tests that read it; in CI that would hide the
+    # parity and real-data tests, so there it is an error.
+    if os.environ.get("CI") and not SHARED.is_dir():
+        raise pytest.UsageError(f"CI run without the shared test data at {SHARED}: parity and real-data tests would be skipped")

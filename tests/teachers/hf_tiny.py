@@ -100,3 +100,13 @@ def save(model_class: Any, config: Any, path: Path, seed: int = 0) -> Path:
     model = model_class(config).eval()
     model.save_pretrained(path)
     return path
+
+
+def save_segmenters(root: Path) -> dict[str, Path]:
+    """Tiny SAM 2 and EdgeTAM model dirs under ``root``, keyed by teacher name."""
+    from transformers import EdgeTamModel, Sam2Model
+
+    return {
+        "sam2": save(Sam2Model, sam2_config(), root / "sam2"),
+        "edgetam": save(EdgeTamModel, edgetam_config(), root / "edgetam"),
+    }

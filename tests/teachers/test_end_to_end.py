@@ -22,14 +22,11 @@ from teachers.base import sha256_dir, sha256_file  # noqa: E402
 
 @pytest.fixture(scope="module")
 def models(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    from transformers import DepthAnythingForDepthEstimation, EdgeTamModel, Sam2Model
+    from transformers import DepthAnythingForDepthEstimation
 
     root = tmp_path_factory.mktemp("hf_models")
-    return {
-        "depth": hf_tiny.save(DepthAnythingForDepthEstimation, hf_tiny.depth_anything_config(), root / "da2"),
-        "sam2": hf_tiny.save(Sam2Model, hf_tiny.sam2_config(), root / "sam2"),
-        "edgetam": hf_tiny.save(EdgeTamModel, hf_tiny.edgetam_config(), root / "edgetam"),
-    }
+    depth = hf_tiny.save(DepthAnythingForDepthEstimation, hf_tiny.depth_anything_config(), root / "da2")
+    return {"depth": depth, **hf_tiny.save_segmenters(root)}
 
 
 @pytest.mark.parametrize("segmenter", ["sam2", "edgetam"])

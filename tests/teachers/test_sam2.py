@@ -33,13 +33,7 @@ def offline(monkeypatch: pytest.MonkeyPatch) -> None:
 
 @pytest.fixture(scope="module")
 def model_dirs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    from transformers import EdgeTamModel, Sam2Model
-
-    root = tmp_path_factory.mktemp("sam")
-    return {
-        "sam2": hf_tiny.save(Sam2Model, hf_tiny.sam2_config(), root / "sam2"),
-        "edgetam": hf_tiny.save(EdgeTamModel, hf_tiny.edgetam_config(), root / "edgetam"),
-    }
+    return hf_tiny.save_segmenters(tmp_path_factory.mktemp("sam"))
 
 
 @pytest.fixture(scope="module", params=["sam2", "edgetam"])
