@@ -13,13 +13,14 @@ STRIDE ?= 4
 LABEL_ARGS ?=
 PYTEST_ARGS ?=
 
-.PHONY: install test test-fast demo labels bench clean help
+.PHONY: install test test-fast demo labels bench gpu-check clean help
 
 help:
 	@echo "make demo     synthetic sequence -> shards -> soft-label error table (sets up .venv first)"
 	@echo "make test     full test suite (sets up .venv first)"
 	@echo "make labels DATASET=ROOT OUT=DIR [DEPTH=spec SEGMENTER=spec WINDOW=B STRIDE=S LABEL_ARGS=...]"
 	@echo "make bench    run the benchmarks in benchmarks/"
+	@echo "make gpu-check  real teachers in fp16 on a CUDA GPU: frames/s and peak memory"
 	@echo "make clean    remove build outputs and demo shards (keeps .venv)"
 
 $(BIN)/labelgen: pyproject.toml
@@ -47,6 +48,9 @@ labels: install
 
 bench: install
 	for script in benchmarks/bench_*.py; do $(BIN)/python $$script || exit 1; done
+
+gpu-check: install
+	$(BIN)/python benchmarks/gpu_check.py
 
 clean:
 	rm -rf build *.egg-info demo_out out .pytest_cache

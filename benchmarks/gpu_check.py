@@ -26,7 +26,6 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-import labelgen  # noqa: E402,F401  (imports labelgen before teachers)
 
 
 @dataclass(frozen=True)

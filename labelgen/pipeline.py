@@ -284,6 +284,11 @@ def run_dataset(
             log.info("skip %s: %s", result.name, result.reason)
     if not todo:
         return summary
+    if device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ConfigError(f"--device {device}: this torch ({torch.__version__}) sees no CUDA GPU")
     depth_teacher = registry.build_depth(config.depth, device)
     segmenter = registry.build_segmenter(config.segmenter, device)
     total = sum(s.num_frames for s in todo)

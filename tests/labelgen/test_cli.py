@@ -102,3 +102,12 @@ def test_demo_prints_the_error_table(runner, tmp_path):
     mae = {k: float(v[2]) for k, v in lines.items()}
     assert mae["file"] == 0.0  # exact masks + exact depth = the truth
     assert mae["occluder"] < mae["ellipse"] < mae["box"]  # masks beat boxes, as the paper argues
+
+
+def test_cuda_without_a_gpu_is_a_clear_error(runner, demo_root, tmp_path):
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a CUDA GPU")
+    res = runner.invoke(main, ["run", str(demo_root), "--out", str(tmp_path), "--device", "cuda"])
+    assert res.exit_code == 2 and "sees no CUDA GPU" in res.output

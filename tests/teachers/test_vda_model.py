@@ -13,7 +13,6 @@ torch = pytest.importorskip("torch")
 
 import vda_recipe  # noqa: E402  (tests/teachers is on sys.path under pytest's default import mode)
 
-import labelgen  # noqa: E402,F401  (labelgen before teachers: importing teachers first is circular)
 from teachers.vda.long_video import fit_scale_shift, infer_video_depth, window_starts  # noqa: E402
 from teachers.vda.model import CONFIGS, VideoDepthAnything  # noqa: E402
 from teachers.vda.preprocess import effective_input_size, network_size, prepare_frames  # noqa: E402
