@@ -149,6 +149,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=500, help="frames of the main shard")
     parser.add_argument("--compare-frames", type=int, default=60, help="frames per compression shard")
+    parser.add_argument("--compression", default="none", choices=COMPRESSIONS, help="feature compression of the main shard (labelgen's default: none)")
     parser.add_argument("--reads", type=int, default=40, help="random frames timed per measurement")
     parser.add_argument("--samples", type=int, default=160, help="dataset samples timed per loader setting")
     args = parser.parse_args()
@@ -159,9 +160,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         main_path = Path(tmp) / "BENCH-500.h5"
         started = time.perf_counter()
-        write_shard(main_path, args.frames, "gzip", pool)
+        write_shard(main_path, args.frames, args.compression, pool)
         print(f"shard: {args.frames} frames, ~{INSTANCES} instances/frame, features {feats} float16 "
-              f"({raw_mb:.2f} MB/frame raw), gzip; {os.path.getsize(main_path) / 1e9:.2f} GB, "
+              f"({raw_mb:.2f} MB/frame raw), {args.compression}; {os.path.getsize(main_path) / 1e9:.2f} GB, "
               f"written in {time.perf_counter() - started:.0f} s; {os.cpu_count()} CPUs")
         rows = rng.choice(args.frames, min(args.reads, args.frames), replace=False)
         costs = handle_costs(main_path, rows)

@@ -180,6 +180,7 @@ class ShardWindowDataset(Dataset):
         ]
         self._windows = np.asarray(rows, np.int64).reshape(-1, 3)  # (windows, 3): shard, start, length
         self._files: dict[int, h5py.File] = {}
+        self._labels: dict[int, dict[str, np.ndarray]] = {}  # per process: a shard's whole instance table
         self._pid: int | None = None
 
     def __len__(self) -> int:
@@ -207,6 +208,7 @@ class ShardWindowDataset(Dataset):
         if self._pid != pid:
             # Handles inherited through fork belong to the parent: never read through them.
             self._files = {}
+            self._labels = {}
             self._pid = pid
         h5 = self._files.get(shard)
         if h5 is None:
@@ -221,7 +223,7 @@ class ShardWindowDataset(Dataset):
     def _frame(self, shard: int, h5: h5py.File, row: int) -> dict[str, Any]:
         idx = self.shards[shard]
         start, count = int(idx.instance_start[row]), int(idx.instance_count[row])
-        lab = read_frame_labels(h5, start, count)
+        lab = {name: column[start:start + count] for name, column in self._label_table(shard, h5).items()}
         if count and np.any(lab["frame"] != idx.frame[row]):
             raise ShardError(f"{idx.path}: instance rows {start}..{start + count} are not all frame {idx.frame[row]}")
         width, height = idx.image_size
@@ -263,17 +265,28 @@ class ShardWindowDataset(Dataset):
         tensor = torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))
         return tensor.float().div_(255.0) if self.image_dtype == "float32" else tensor
 
+    def _label_table(self, shard: int, h5: h5py.File) -> dict[str, np.ndarray]:
+        """Shard ``shard``'s instance columns, read once per process: labels are small (~80 bytes
+        per instance) and one read beats ten small HDF5 reads per frame."""
+        table = self._labels.get(shard)
+        if table is None:
+            table = read_frame_labels(h5, 0, h5["instances/frame"].shape[0])
+            self._labels[shard] = table
+        return table
+
     def close(self) -> None:
         """Close the shards this process opened."""
         if self._pid == os.getpid():
             for h5 in self._files.values():
                 h5.close()
         self._files = {}
+        self._labels = {}
 
     def __getstate__(self) -> dict[str, Any]:
         # Open handles do not pickle (spawned workers); each process opens its own.
         state = self.__dict__.copy()
         state["_files"] = {}
+        state["_labels"] = {}
         state["_pid"] = None
         return state
 
