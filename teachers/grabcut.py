@@ -13,6 +13,12 @@ class GrabCutSegmenter(Segmenter):
     """GrabCut on a crop around each box (margin ``margin`` x box size), downscaled so that its
     long side is at most ``max_side`` pixels. A mask under ``min_fraction`` of the box counts
     as collapsed: the ellipse is used instead and the instance is flagged.
+
+    Scale matters: GrabCut's smoothness term outweighs its colour term on small crops, which then
+    collapse to background. On MOT17-mini (88 pedestrians, many ~30 x 100 px) a 160 px cap
+    flagged 81 boxes, no cap 69; upscaling every crop to 320 px flagged 50 but blurred the
+    synthetic demo's sharp edges (its MAE rose from 0.57 m to 0.83 m), so crops are only ever
+    shrunk. Crowded real scenes stay hard for GrabCut: the fallback flag says where it gave up.
     """
 
     name = "grabcut"
@@ -21,7 +27,7 @@ class GrabCutSegmenter(Segmenter):
     options = {
         "iterations": Option(int, 3, "GrabCut iterations per box"),
         "margin": Option(float, 0.25, "context around the box, as a fraction of its size"),
-        "max_side": Option(int, 160, "downscale each crop so its long side is at most this (pixels)"),
+        "max_side": Option(int, 400, "downscale each crop so its long side is at most this (pixels)"),
         "min_fraction": Option(float, 0.15, "below this fraction of the box the mask has collapsed"),
     }
 
@@ -48,8 +54,7 @@ class GrabCutSegmenter(Segmenter):
         except cv2.error:
             return ellipse_mask(region, box), True
         fg = ((mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD)).astype(np.uint8)
-        if factor < 1:
-            fg = cv2.resize(fg, (cx1 - cx0, cy1 - cy0), interpolation=cv2.INTER_NEAREST)
+        fg = cv2.resize(fg, (cx1 - cx0, cy1 - cy0), interpolation=cv2.INTER_NEAREST)
         out = fg[y0 - cy0 : y1 - cy0, x0 - cx0 : x1 - cx0].astype(bool)
         if out.sum() < c["min_fraction"] * bw * bh:
             return ellipse_mask(region, box), True
