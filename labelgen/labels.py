@@ -116,7 +116,7 @@ def compute_labels(
     crops = [depth[y0:y1, x0:x1] for x0, y0, x1, y1 in regions.tolist()]
     own = [m & valid_depth(c, kind) for m, c in zip(masks.masks, crops)]
     if not keep_overlaps and n > 1:
-        medians = np.array([np.median(c[m]) if m.any() else np.nan for m, c in zip(own, crops)])
+        medians = np.array([_median(np.sort(c[m])) if m.any() else np.nan for m, c in zip(own, crops)])
         nearness = medians if kind.nearer_is_larger else -medians
         own = resolve_overlaps(own, regions, nearness, depth.shape)
     out_depth = np.zeros(n, np.float32)
@@ -126,23 +126,40 @@ def compute_labels(
     flags = np.zeros(n, np.uint8)
     flags[masks.fallback] |= FLAG_SEGMENTER_FALLBACK
     flags[clipped] |= FLAG_CLIPPED
-    probs = np.linspace(0.0, 1.0, QUANTILES)
     for i in range(n):
-        values = crops[i][own[i]]
+        values = np.sort(crops[i][own[i]])  # one sort gives the median and every quantile
         out_pixels[i] = values.size
         if values.size:
             out_depth[i] = values.mean(dtype=np.float64)
-            out_median[i] = np.median(values)
+            out_median[i] = _median(values)
         else:
             flags[i] |= FLAG_EMPTY_MASK
-            values = crops[i][valid_depth(crops[i], kind)]
+            values = np.sort(crops[i][valid_depth(crops[i], kind)])
             if values.size == 0:  # no valid depth in the whole box
                 out_depth[i] = out_median[i] = np.nan
                 out_q[i] = np.nan
                 continue
-            out_depth[i] = out_median[i] = np.median(values)
-        out_q[i] = np.quantile(values, probs)
+            out_depth[i] = out_median[i] = _median(values)
+        out_q[i] = _quantiles(values)
     return InstanceLabels(out_depth, out_median, out_pixels, out_q, flags)
+
+
+def _median(ascending: np.ndarray) -> float:
+    """np.median of a sorted 1-D array (mean of the two middle values when the size is even)."""
+    n = ascending.size
+    return float(ascending[n // 2]) if n % 2 else float((ascending[n // 2 - 1] + np.float64(ascending[n // 2])) / 2)
+
+
+_PROBS = np.linspace(0.0, 1.0, QUANTILES)
+
+
+def _quantiles(ascending: np.ndarray) -> np.ndarray:
+    """np.quantile(values, linspace(0, 1, QUANTILES)) (linear method) of a sorted 1-D array."""
+    position = _PROBS * (ascending.size - 1)
+    low = np.floor(position).astype(np.int64)
+    high = np.minimum(low + 1, ascending.size - 1)
+    frac = position - low
+    return (ascending[low] * (1 - frac) + ascending[high] * frac).astype(np.float32)
 
 
 def histograms(quantiles: np.ndarray, low: float, high: float, kind: DepthKind) -> np.ndarray:

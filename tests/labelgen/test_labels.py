@@ -138,3 +138,13 @@ def test_labels_record_checks_shapes():
 
     with pytest.raises(ValueError, match=r"expected \(N,\) float32, got \(2,\) float64"):
         InstanceLabels(np.zeros(2), np.zeros(2, np.float32), np.zeros(2, np.int32), np.zeros((2, QUANTILES), np.float32), np.zeros(2, np.uint8))
+
+
+@pytest.mark.parametrize("size", [1, 2, 3, 64, 1001])
+def test_sorted_statistics_equal_numpy(size):
+    from labelgen.labels import _median, _quantiles
+
+    values = np.random.default_rng(size).normal(5, 2, size).astype(np.float32)
+    ascending = np.sort(values)
+    assert _median(ascending) == pytest.approx(float(np.median(values)), rel=1e-6)
+    np.testing.assert_allclose(_quantiles(ascending), np.quantile(values, np.linspace(0, 1, QUANTILES)), rtol=1e-6)
