@@ -1,8 +1,9 @@
 """Speed and size of the label job on the synthetic demo sequence.
 
 Prints frames per second of the whole job (decode, depth teacher, segmenter, labels, shard)
-with the exact ``file`` depth and each stand-in segmenter, and the shard's bytes per frame
-with and without ``--save-depth``. Run: ``python benchmarks/bench_label_run.py [--frames N]``.
+with the exact ``file`` depth and each stand-in segmenter, the gain of decoding the next
+window's images in background threads, and the shard's bytes per frame with and without
+``--save-depth``. Run: ``python benchmarks/bench_label_run.py [--frames N]``.
 """
 
 from __future__ import annotations
@@ -18,11 +19,11 @@ from labelgen.synthetic import make_demo_sequence
 SEGMENTERS = ("box", "ellipse", "file", "occluder", "grabcut")
 
 
-def timed_run(root: Path, out: Path, config: RunConfig, repeats: int) -> tuple[float, int]:
+def timed_run(root: Path, out: Path, config: RunConfig, repeats: int, decode_workers: int = 2) -> tuple[float, int]:
     best = float("inf")
     for _ in range(repeats):
         start = time.perf_counter()
-        summary = run_dataset(root, out, config, progress=False, force=True, keep_going=False)
+        summary = run_dataset(root, out, config, progress=False, force=True, keep_going=False, decode_workers=decode_workers)
         best = min(best, time.perf_counter() - start)
     frames = summary.frames
     return frames / best, (out / "DEMO-01.h5").stat().st_size
@@ -45,6 +46,10 @@ def main() -> None:
             fps, _ = timed_run(root, Path(tmp) / seg, RunConfig(depth="file", segmenter=seg), args.repeats)
             base = base or fps
             print(f"{seg:<10} {fps:>9.1f} {fps / base:>12.2f}x")
+        print()
+        serial, _ = timed_run(root, Path(tmp) / "d0", RunConfig(depth="groundplane", segmenter="ellipse"), args.repeats, 0)
+        ahead, _ = timed_run(root, Path(tmp) / "d2", RunConfig(depth="groundplane", segmenter="ellipse"), args.repeats, 2)
+        print(f"decoding ahead (groundplane + ellipse): 0 workers {serial:.1f} frames/s, 2 workers {ahead:.1f} frames/s ({ahead / serial:.2f}x)")
         print()
         print(f"{'shard':<28} {'bytes/frame':>12}")
         for label, cfg in (

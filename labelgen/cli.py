@@ -170,11 +170,12 @@ def teachers() -> None:
 @click.option("--device", default="cpu", show_default=True, type=click.Choice(["cpu", "cuda"]), help="Where teachers run.")
 @click.option("--depth-compression", default="gzip", show_default=True, type=click.Choice(["gzip", "lzf", "none"]), help="HDF5 compression of --save-depth maps (gzip and lzf need no plugin).")
 @click.option("--feature-compression", default="none", show_default=True, type=click.Choice(["gzip", "lzf", "none"]), help="HDF5 compression of feature maps (float16 features barely compress; gzip reads ~10x slower).")
+@click.option("--decode-workers", type=int, default=2, show_default=True, help="Threads decoding the next window's images while the teacher runs (0: none).")
 @click.option("--force", is_flag=True, help="Redo shards that are already complete with the same configuration.")
 @click.option("--summary-json", type=click.Path(path_type=Path), help="Also write the run summary as JSON here.")
 @_filter_options
 def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, keep_overlaps, device,
-        depth_compression, feature_compression,
+        depth_compression, feature_compression, decode_workers,
         force, summary_json, seqmap, sequences, keep_ignored, classes, min_visibility, min_size, strict) -> None:
     """Write soft depth labels (and teacher features) for every sequence under ROOT.
 
@@ -198,7 +199,7 @@ def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, k
     )
     summary = run_dataset(
         root, out_dir, config, device=device, seqmap=seqmap, sequences=_names(sequences),
-        strict=strict, force=force, progress=sys.stderr.isatty() or log.isEnabledFor(logging.INFO),
+        strict=strict, force=force, decode_workers=decode_workers, progress=sys.stderr.isatty() or log.isEnabledFor(logging.INFO),
     )
     for result in summary.results:
         if result.status != "done":

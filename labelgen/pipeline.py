@@ -10,6 +10,7 @@ import hashlib
 import json
 import logging
 import time
+from contextlib import closing
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -143,8 +144,13 @@ def label_sequence(
     out_path: Path,
     config_hash: str = "",
     on_frame: Callable[[], None] | None = None,
+    decode_workers: int = 2,
 ) -> SequenceResult:
-    """Label every frame of ``seq`` and write the shard ``out_path`` (temp file, then rename)."""
+    """Label every frame of ``seq`` and write the shard ``out_path`` (temp file, then rename).
+
+    ``decode_workers`` threads decode the next window's images while the teacher runs on the
+    current one (0: decode in this thread, when needed).
+    """
     started = time.perf_counter()
     window, stride, policy = check_window(depth_teacher, config.window, config.stride)
     offered = depth_teacher.available_features()
@@ -156,14 +162,17 @@ def label_sequence(
         )
     windows = plan_windows(seq.num_frames, window, stride, policy)
     width, height = seq.size
-    cache = FrameCache(lambda i: seq.frame_at(i).load_image(), capacity=window + 1)
+    # Room for the current window and the next one's new frames, which are decoded ahead.
+    cache = FrameCache(lambda i: seq.frame_at(i).load_image(), capacity=window + stride + 1, workers=decode_workers)
     stitcher = Stitcher(depth_teacher.kind, teacher_aligns=depth_teacher.aligns_windows)
     samples: list[np.ndarray] = []
     instances = flagged = 0
     depth_teacher.start_sequence()
-    with ShardWriter(out_path, seq.num_frames, config.depth_compression, config.feature_compression) as writer:
-        for win in windows:
+    with ShardWriter(out_path, seq.num_frames, config.depth_compression, config.feature_compression) as writer, closing(cache):
+        for number, win in enumerate(windows):
             images = np.stack([cache.get(i) for i in win.indices])
+            if number + 1 < len(windows):
+                cache.prefetch(windows[number + 1].indices)
             frames = [seq.frame_at(i) for i in win.indices]
             prediction = depth_teacher.predict(
                 WindowInput(images, [f.image_path for f in frames], [f.frame for f in frames], seq.path),
@@ -244,6 +253,7 @@ def run_dataset(
     force: bool = False,
     progress: bool = True,
     keep_going: bool = True,
+    decode_workers: int = 2,
 ) -> RunSummary:
     """Label every sequence under ``root`` into ``out_dir/<sequence>.h5``.
 
@@ -297,7 +307,8 @@ def run_dataset(
             bar.set_description(seq.name)
             try:
                 result = label_sequence(
-                    seq, depth_teacher, segmenter, config, out_dir / f"{seq.name}.h5", config_hash, bar.update
+                    seq, depth_teacher, segmenter, config, out_dir / f"{seq.name}.h5", config_hash, bar.update,
+                    decode_workers,
                 )
                 log.info(
                     "done %s: %d frames, %d instances (%d flagged) in %.1fs",

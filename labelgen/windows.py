@@ -19,8 +19,9 @@ A teacher with ``aligns_windows`` stitches itself: the latest window's value win
 from __future__ import annotations
 
 from collections import OrderedDict
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Callable, Iterator
+from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
@@ -74,24 +75,50 @@ def plan_windows(num_frames: int, window: int, stride: int, policy: str = "cover
 
 
 class FrameCache:
-    """Decoded frames by index, least recently used dropped first; ``capacity`` bounds memory."""
+    """Decoded frames by index, least recently used dropped first; ``capacity`` bounds memory.
 
-    def __init__(self, load: Callable[[int], np.ndarray], capacity: int) -> None:
+    With ``workers`` > 0, :meth:`prefetch` decodes frames in background threads (OpenCV releases
+    the GIL while decoding), so the next window's images are ready when the teacher is done
+    with the current one.
+    """
+
+    def __init__(self, load: Callable[[int], np.ndarray], capacity: int, workers: int = 0) -> None:
         self._load = load
         self.capacity = max(1, capacity)
-        self._items: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._items: OrderedDict[int, np.ndarray | Future] = OrderedDict()
+        self._pool = ThreadPoolExecutor(workers, thread_name_prefix="decode") if workers > 0 else None
         self.decoded = 0  # how many times an image was actually decoded
 
-    def get(self, index: int) -> np.ndarray:
-        if index in self._items:
-            self._items.move_to_end(index)
-            return self._items[index]
-        image = self._load(index)
-        self.decoded += 1
-        self._items[index] = image
-        if len(self._items) > self.capacity:
+    def _insert(self, index: int, item: np.ndarray | Future) -> None:
+        self._items[index] = item
+        while len(self._items) > self.capacity:
             self._items.popitem(last=False)
-        return image
+
+    def prefetch(self, indices: Iterable[int]) -> None:
+        """Start decoding the frames among ``indices`` that are not cached (no-op without workers)."""
+        if self._pool is None:
+            return
+        for index in indices:
+            if index not in self._items:
+                self.decoded += 1
+                self._insert(index, self._pool.submit(self._load, index))
+
+    def get(self, index: int) -> np.ndarray:
+        item = self._items.get(index)
+        if item is None:
+            self.decoded += 1
+            image = self._load(index)
+            self._insert(index, image)
+            return image
+        self._items.move_to_end(index)
+        if isinstance(item, Future):
+            item = item.result()  # re-raises a decoding error here, in the caller
+            self._items[index] = item
+        return item
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
 
 
 def fit_scale_shift(source: np.ndarray, target: np.ndarray) -> tuple[float, float]:

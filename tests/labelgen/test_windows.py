@@ -113,3 +113,40 @@ def test_stitcher_rejects_wrong_number_of_maps():
     w = plan_windows(4, 4, 2)[0]
     with pytest.raises(ValueError, match="returned 3 maps for a window of 4"):
         list(Stitcher(DepthKind.METRIC).add(w, DepthPrediction(np.zeros((3, 1, 1), np.float32), DepthKind.METRIC)))
+
+
+def test_prefetching_cache_decodes_each_frame_once_in_background_threads():
+    import threading
+
+    threads = set()
+
+    def load(i):
+        threads.add(threading.current_thread().name)
+        return np.full((2, 2, 3), i, np.uint8)
+
+    cache = FrameCache(load, capacity=4 + 2 + 1, workers=2)
+    windows = plan_windows(23, 4, 2)
+    for number, w in enumerate(windows):
+        got = [cache.get(i)[0, 0, 0] for i in w.indices]
+        if number + 1 < len(windows):
+            cache.prefetch(windows[number + 1].indices)
+        assert got == list(w.indices)
+    cache.close()
+    assert cache.decoded == 23
+    assert any(name.startswith("decode") for name in threads)
+
+
+def test_prefetch_errors_surface_in_get():
+    from labelgen.errors import DataError
+
+    def load(i):
+        if i == 3:
+            raise DataError("corrupt JPEG", f"{i:06d}.jpg")
+        return np.zeros((1, 1, 3), np.uint8)
+
+    cache = FrameCache(load, capacity=8, workers=1)
+    cache.prefetch(range(5))
+    assert cache.get(2).shape == (1, 1, 3)
+    with pytest.raises(DataError, match="000003.jpg: corrupt JPEG"):
+        cache.get(3)
+    cache.close()
