@@ -15,6 +15,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from labelgen.errors import ShardError
 from labelgen.labels import HIST_BINS, QUANTILES, InstanceLabels, histograms
 from labelgen.mot.boxes import Boxes
 from schemas import CURRENT_VERSION
@@ -63,14 +64,17 @@ class ShardWriter:
         self, path: Path, num_frames: int, depth_compression: str = "gzip", feature_compression: str = "none"
     ) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.partial_path = self.path.with_name(f".{self.path.name}.{os.getpid()}.partial")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = h5py.File(self.partial_path, "w")
+        except OSError as exc:
+            raise ShardError(f"{self.partial_path}: cannot create the shard file: {exc}") from None
         self.num_frames = num_frames
         # Measured (benchmarks/): gzip shrinks float16 depth maps ~40x, but float16 features only
         # ~15% while reading them ~10x slower, and the trainer reads features every step.
         self._depth_compression = compression_kwargs(depth_compression)
         self._feature_compression = compression_kwargs(feature_compression)
-        self._file = h5py.File(self.partial_path, "w")
         self._cols = _Columns()
         self._frame_numbers: list[int] = []
         self._images: list[str] = []

@@ -45,3 +45,12 @@ def test_finish_refuses_a_missing_frame(tmp_path):
 def test_unknown_compression():
     with pytest.raises(ValueError, match="unknown compression 'zstd'"):
         compression_kwargs("zstd")
+
+
+def test_unwritable_output_is_a_clear_error(tmp_path):
+    from labelgen.errors import ShardError
+
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    with pytest.raises(ShardError, match="cannot create the shard file"):
+        ShardWriter(blocker / "seq.h5", num_frames=1)
