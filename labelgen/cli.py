@@ -17,12 +17,13 @@ log = logging.getLogger("labelgen")
 
 
 class _Group(click.Group):
-    """Turns labelgen's own errors into one clear line and exit status 2, no traceback."""
+    """Turns labelgen's own errors, and OS errors such as a full disk (which name their file),
+    into one clear line and exit status 2, no traceback."""
 
     def invoke(self, ctx: click.Context):
         try:
             return super().invoke(ctx)
-        except LabelgenError as exc:
+        except (LabelgenError, OSError) as exc:
             click.secho(f"error: {exc}", err=True, fg="red")
             ctx.exit(2)
 
