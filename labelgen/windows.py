@@ -41,11 +41,6 @@ class Window:
     def start(self) -> int:
         return self.indices[0]
 
-    @property
-    def real_indices(self) -> list[int]:
-        """Distinct frame indices, in order (padding removed)."""
-        return list(dict.fromkeys(self.indices))
-
 
 def plan_windows(num_frames: int, window: int, stride: int, policy: str = "cover") -> list[Window]:
     """Windows of ``window`` frames every ``stride`` frames covering ``num_frames`` frames."""
