@@ -6,11 +6,11 @@ the :class:`~labelgen.errors.LabelgenError` they raise into one ``error:`` line 
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import click
 
+from labelgen.atomic import atomic_write
 from labelgen.errors import ShardError
 
 
@@ -72,12 +72,7 @@ def preview_command(shard: Path, frame: int | None, out_file: Path, image_root: 
                 has = f"frames {int(numbers.min())}..{int(numbers.max())}" if numbers.size else "no frames"
                 raise ShardError(f"{shard}: no frame {frame} (the shard has {has})") from None
         fig = plot_frame(sh, row, image_root=image_root)
-    out_file.parent.mkdir(parents=True, exist_ok=True)
-    partial = out_file.with_name(f".{out_file.name}.{os.getpid()}.partial")
-    try:
+    with atomic_write(out_file) as partial:
         fig.savefig(partial, dpi=dpi, format="png")
-        os.replace(partial, out_file)
-    finally:
-        partial.unlink(missing_ok=True)
     width, height = (int(v) for v in fig.get_size_inches() * dpi)  # what Agg renders: truncated
     click.echo(f"wrote {out_file} ({width}x{height} px)")

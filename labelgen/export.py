@@ -17,12 +17,12 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
 
+from labelgen.atomic import atomic_write
 from labelgen.errors import ConfigError
 from labelgen.mot.boxes import MOT_CLASSES
 from labelgen.shard.reader import Shard, image_size, open_shard
@@ -114,14 +114,8 @@ def _add_shard(shard: Shard, images: list[dict], annotations: list[dict], classe
 def write_json_atomic(data: Any, out_file: str | Path) -> Path:
     """Write ``data`` as JSON to a temp file beside ``out_file``, then rename it into place."""
     out = Path(out_file)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    partial = out.with_name(f".{out.name}.{os.getpid()}.partial")
-    try:
-        with open(partial, "w", encoding="utf-8") as f:
-            json.dump(data, f, allow_nan=False)
-        os.replace(partial, out)
-    finally:
-        partial.unlink(missing_ok=True)
+    with atomic_write(out) as partial, open(partial, "w", encoding="utf-8") as f:
+        json.dump(data, f, allow_nan=False)
     return out
 
 

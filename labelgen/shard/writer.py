@@ -15,6 +15,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from labelgen.atomic import partial_path
 from labelgen.errors import ShardError
 from labelgen.labels import HIST_BINS, QUANTILES, InstanceLabels, histograms
 from labelgen.mot.boxes import Boxes
@@ -64,7 +65,7 @@ class ShardWriter:
         self, path: Path, num_frames: int, depth_compression: str = "gzip", feature_compression: str = "none"
     ) -> None:
         self.path = Path(path)
-        self.partial_path = self.path.with_name(f".{self.path.name}.{os.getpid()}.partial")
+        self.partial_path = partial_path(self.path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = h5py.File(self.partial_path, "w")
