@@ -171,13 +171,24 @@ def teachers() -> None:
 @click.option("--device", default="cpu", show_default=True, type=click.Choice(["cpu", "cuda"]), help="Where teachers run.")
 @click.option("--depth-compression", default="gzip", show_default=True, type=click.Choice(["gzip", "lzf", "none"]), help="HDF5 compression of --save-depth maps (gzip and lzf need no plugin).")
 @click.option("--feature-compression", default="none", show_default=True, type=click.Choice(["gzip", "lzf", "none"]), help="HDF5 compression of feature maps (float16 features barely compress; gzip reads ~10x slower).")
+@click.option("--feature-dtype", default="float16", show_default=True, type=click.Choice(["float16", "float32"]), help="Storage type of feature maps (float32: exact teacher output, twice the bytes).")
 @click.option("--decode-workers", type=int, default=2, show_default=True, help="Threads decoding the next window's images while the teacher runs (0: none).")
+@click.option("--profile", default="default", show_default=True, type=click.Choice(["default", "deptr-mot"]),
+              help="Whose conventions the supervision follows. default: labelgen's B/S windows stitched into one depth "
+                   "per frame, official VDA preprocessing, masks cut to their box. deptr-mot: exactly what the DepTR-MOT "
+                   "training code computes online, per training clip (see README, 'Profiles').")
+@click.option("--clip-length", type=int, default=4, show_default=True, help="deptr-mot: frames per training clip (L, the trainer's window_len).")
+@click.option("--clip-interval", type=int, default=2, show_default=True, help="deptr-mot: frame positions between a clip's frames (K, window_interval).")
+@click.option("--trainer-input", "trainer_inputs", default="480x2048,native", show_default=True,
+              help="deptr-mot: comma-separated trainer input sizes, HxW or 'native' (the authors train epochs 0-71 at 480x2048, 72-79 native).")
+@click.option("--feature-format", default="loss-ready", show_default=True, type=click.Choice(["loss-ready", "raw", "both"]),
+              help="deptr-mot: store features resampled for the alignment loss (loss-ready, ~2.6x smaller at 480x2048), raw, or both.")
 @click.option("--force", is_flag=True, help="Redo shards that are already complete with the same configuration.")
 @click.option("--summary-json", type=click.Path(path_type=Path), help="Also write the run summary as JSON here.")
 @_filter_options
 def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, keep_overlaps, device,
-        depth_compression, feature_compression, decode_workers,
-        force, summary_json, seqmap, sequences, keep_ignored, classes, min_visibility, min_size, strict) -> None:
+        depth_compression, feature_compression, feature_dtype, decode_workers, profile, clip_length, clip_interval, trainer_inputs,
+        feature_format, force, summary_json, seqmap, sequences, keep_ignored, classes, min_visibility, min_size, strict) -> None:
     """Write soft depth labels (and teacher features) for every sequence under ROOT.
 
     Sequences without gt (test splits) are skipped with a message; a complete shard with the
@@ -196,7 +207,13 @@ def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, k
         keep_overlaps=keep_overlaps,
         depth_compression=depth_compression,
         feature_compression=feature_compression,
+        feature_dtype=feature_dtype,
         box_filter=_box_filter(keep_ignored, classes, min_visibility, min_size),
+        profile=profile,
+        clip_length=clip_length,
+        clip_interval=clip_interval,
+        trainer_inputs=tuple(_names(trainer_inputs) or ()),
+        feature_format=feature_format,
     )
     summary = run_dataset(
         root, out_dir, config, device=device, seqmap=seqmap, sequences=_names(sequences),

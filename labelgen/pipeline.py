@@ -22,7 +22,11 @@ from labelgen import __version__
 from labelgen.errors import ConfigError, LabelgenError
 from labelgen.labels import FLAG_EMPTY_MASK, FLAG_SEGMENTER_FALLBACK, compute_labels, norm_constants, norm_sample, resize_depth
 from labelgen.mot import BoxFilter, Sequence, discover
-from labelgen.shard.writer import COMPRESSIONS, ShardWriter
+from labelgen.profiles import PROFILES
+from labelgen.profiles import deptr_mot
+from labelgen.profiles.deptr_mot import DEFAULT_FEATURES, DEFAULT_INPUTS, PROFILE, DeptrSettings
+from labelgen.shard.writer import COMPRESSIONS, FEATURE_DTYPES, ShardWriter
+from labelgen.clips import plan_training_clips
 from labelgen.windows import FrameCache, Stitcher, plan_windows
 from schemas import CURRENT_VERSION
 from teachers import registry
@@ -44,18 +48,54 @@ class RunConfig:
     keep_overlaps: bool = False
     depth_compression: str = "gzip"
     feature_compression: str = "none"
+    feature_dtype: str = "float16"
     box_filter: BoxFilter = field(default_factory=BoxFilter)
+    # "default": labelgen's windows and the official VDA conventions; "deptr-mot": the DepTR-MOT
+    # trainer's own online supervision, per clip (labelgen.profiles.deptr_mot). The fields below
+    # are the deptr-mot profile's; ``window``/``stride``/``keep_overlaps`` are the default profile's.
+    profile: str = "default"
+    clip_length: int = 4
+    clip_interval: int = 2
+    trainer_inputs: tuple[str, ...] = DEFAULT_INPUTS
+    feature_format: str = "loss-ready"
 
     def __post_init__(self) -> None:
         for value in (self.depth_compression, self.feature_compression):
             if value not in COMPRESSIONS:
                 raise ConfigError(f"unknown compression {value!r}; choose from {', '.join(COMPRESSIONS)}")
+        if self.feature_dtype not in FEATURE_DTYPES:
+            raise ConfigError(f"unknown feature dtype {self.feature_dtype!r}; choose from {', '.join(FEATURE_DTYPES)}")
+        if self.profile not in PROFILES:
+            raise ConfigError(f"unknown profile {self.profile!r}; choose from {', '.join(PROFILES)}")
+        if self.profile == PROFILE:
+            self.deptr_settings()  # checks its options now, before any teacher loads
+
+    def deptr_settings(self) -> DeptrSettings:
+        """The deptr-mot profile's settings; features default to layer_2..layer_4."""
+        return DeptrSettings(
+            clip_length=self.clip_length,
+            clip_interval=self.clip_interval,
+            inputs=tuple(self.trainer_inputs),
+            feature_format=self.feature_format,
+            features=tuple(self.features) or DEFAULT_FEATURES,
+            save_depth=self.save_depth,
+        )
 
     def config_hash(self) -> str:
         """Stable SHA-256 over the typed, defaulted teacher options and the run settings."""
         depth_cls, depth_opts = registry.resolve(registry.DEPTH, self.depth)
         seg_cls, seg_opts = registry.resolve(registry.SEGMENTER, self.segmenter)
-        payload = {
+        profile: dict = {"profile": self.profile}
+        if self.profile == PROFILE:
+            settings = self.deptr_settings()
+            profile |= {
+                "clip_length": settings.clip_length,
+                "clip_interval": settings.clip_interval,
+                "trainer_inputs": list(settings.inputs),
+                "feature_format": settings.feature_format,
+                "features": list(settings.features),
+            }
+        payload = profile | {
             "schema_version": CURRENT_VERSION,
             "depth": [depth_cls.name, {k: str(v) for k, v in depth_opts.items()}],
             "segmenter": [seg_cls.name, {k: str(v) for k, v in seg_opts.items()}],
@@ -66,6 +106,7 @@ class RunConfig:
             "keep_overlaps": self.keep_overlaps,
             "depth_compression": self.depth_compression,
             "feature_compression": self.feature_compression,
+            "feature_dtype": self.feature_dtype,
             "box_filter": self.box_filter.describe(),
         }
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
@@ -136,6 +177,19 @@ def check_window(teacher: DepthTeacher, window: int, stride: int) -> tuple[int, 
     return window, stride, "cover"
 
 
+def _common_attrs(seq: Sequence, depth_teacher: DepthTeacher, segmenter: Segmenter, config_hash: str) -> dict:
+    """The root attributes every profile records."""
+    return {
+        "sequence": seq.name,
+        "source": str(seq.path.resolve()),
+        "dataset": dataset_label(seq),
+        "image_size": np.asarray(seq.size, np.int64),
+        "teachers": {"depth": depth_teacher.provenance(), "segmenter": segmenter.provenance()},
+        "labelgen_version": __version__,
+        "config_hash": config_hash,
+    }
+
+
 def label_sequence(
     seq: Sequence,
     depth_teacher: DepthTeacher,
@@ -152,6 +206,16 @@ def label_sequence(
     current one (0: decode in this thread, when needed).
     """
     started = time.perf_counter()
+    if config.profile == PROFILE:
+        instances, flagged = deptr_mot.label_sequence(
+            seq, depth_teacher, segmenter, config.deptr_settings(), out_path,
+            _common_attrs(seq, depth_teacher, segmenter, config_hash),
+            (config.depth_compression, config.feature_compression, config.feature_dtype), on_frame, decode_workers,
+        )
+        return SequenceResult(
+            seq.name, "done", path=out_path, frames=seq.num_frames, instances=instances,
+            flagged=flagged, seconds=time.perf_counter() - started,
+        )
     window, stride, policy = check_window(depth_teacher, config.window, config.stride)
     offered = depth_teacher.available_features()
     unknown = [f for f in config.features if f not in offered]
@@ -168,7 +232,9 @@ def label_sequence(
     samples: list[np.ndarray] = []
     instances = flagged = 0
     depth_teacher.start_sequence()
-    with ShardWriter(out_path, seq.num_frames, config.depth_compression, config.feature_compression) as writer, closing(cache):
+    with ShardWriter(
+        out_path, seq.num_frames, config.depth_compression, config.feature_compression, config.feature_dtype
+    ) as writer, closing(cache):
         for number, win in enumerate(windows):
             images = np.stack([cache.get(i) for i in win.indices])
             if number + 1 < len(windows):
@@ -217,20 +283,12 @@ def label_sequence(
                 )
                 if on_frame is not None:
                     on_frame()
-        teachers_record = {"depth": depth_teacher.provenance(), "segmenter": segmenter.provenance()}
         writer.finish(
-            {
-                "sequence": seq.name,
-                "source": str(seq.path.resolve()),
-                "dataset": dataset_label(seq),
+            _common_attrs(seq, depth_teacher, segmenter, config_hash) | {
                 "window": window,
                 "stride": stride,
                 "window_scale": np.asarray(stitcher.scales, np.float64),
                 "window_shift": np.asarray(stitcher.shifts, np.float64),
-                "image_size": np.asarray([width, height], np.int64),
-                "teachers": teachers_record,
-                "labelgen_version": __version__,
-                "config_hash": config_hash,
             },
             depth_teacher.kind,
             norm_constants(samples),
@@ -285,6 +343,12 @@ def run_dataset(
             summary.results.append(SequenceResult(seq.name, "skipped", "no gt/gt.txt (test split?): labels need boxes"))
         elif seq.rows_kept == 0:
             summary.results.append(SequenceResult(seq.name, "skipped", "no gt boxes left after filtering"))
+        elif config.profile == PROFILE and not plan_training_clips(seq.num_frames, config.clip_length, config.clip_interval):
+            summary.results.append(SequenceResult(
+                seq.name, "skipped",
+                f"{seq.num_frames} frames hold no clip of {config.clip_length} frames {config.clip_interval} apart "
+                "(the trainer samples none either)",
+            ))
         elif not force and shard_is_current(target, config_hash):
             summary.results.append(SequenceResult(seq.name, "skipped", "shard is up to date (same config_hash; --force redoes it)", target))
         else:

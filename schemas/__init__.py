@@ -8,7 +8,8 @@ from functools import lru_cache
 from pathlib import Path
 
 SCHEMA_DIR = Path(__file__).resolve().parent
-CURRENT_VERSION = 1
+CURRENT_VERSION = 2
+SUPPORTED_VERSIONS = (1, 2)
 
 
 @lru_cache(maxsize=None)

@@ -112,6 +112,31 @@ class WindowInput:
 
 
 @dataclass
+class TrainerClip:
+    """A clip of T frames exactly as a detector trainer feeds them to its depth teacher.
+
+    ``images`` is (T, 3, H, W) float32 RGB in [0, 1]: the trainer's input frames, already
+    resized to its input size (H, W), not normalised. ``frames`` (gt frame numbers),
+    ``image_paths`` have T entries. Used by the ``deptr-mot`` profile
+    (:meth:`DepthTeacher.predict_trainer_clip`).
+    """
+
+    images: np.ndarray
+    image_paths: Sequence[Path]
+    frames: Sequence[int]
+    sequence_dir: Path
+
+    def __post_init__(self) -> None:
+        dims: dict[str, int] = {}
+        check_array("TrainerClip.images", self.images, ("T", 3, None, None), np.float32, dims)
+        if len(self.image_paths) != dims["T"] or len(self.frames) != dims["T"]:
+            raise ValueError(
+                f"TrainerClip: expected {dims['T']} image_paths and frames, "
+                f"got {len(self.image_paths)} and {len(self.frames)}"
+            )
+
+
+@dataclass
 class DepthPrediction:
     """What a depth teacher returns for a window.
 
@@ -152,10 +177,16 @@ class SegmentRequest:
     sequence_dir: Path
     depth: np.ndarray | None = None
     depth_kind: DepthKind | None = None
+    # (width, height) of the frame on disk when ``image`` is that frame resized (e.g. to a
+    # trainer's input size); None when ``image`` is the frame itself. File-based segmenters read
+    # masks at this size and resize them (nearest) to ``image``'s size.
+    source_size: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         dims: dict[str, int] = {}
         check_array("SegmentRequest.image", self.image, ("H", "W", 3), np.uint8, dims)
+        if self.source_size is not None and (len(self.source_size) != 2 or min(self.source_size) < 1):
+            raise ValueError(f"SegmentRequest.source_size: expected (width, height) >= 1, got {self.source_size!r}")
         check_array("SegmentRequest.boxes", self.boxes, ("N", 4), np.float32, dims)
         check_array("SegmentRequest.regions", self.regions, ("N", 4), np.int32, dims)
         check_array("SegmentRequest.track_ids", self.track_ids, ("N",), np.int32, dims)
@@ -243,6 +274,16 @@ class DepthTeacher(Teacher):
 
     def predict(self, window: WindowInput, features: Sequence[str] = ()) -> DepthPrediction:
         raise NotImplementedError
+
+    def predict_trainer_clip(self, clip: TrainerClip, features: Sequence[str] = ()) -> DepthPrediction:
+        """Depth (T, H, W) at the clip's input size, computed the way the DepTR-MOT trainer runs
+        this teacher online (the ``deptr-mot`` profile). Teachers that cannot do so raise."""
+        from labelgen.errors import ConfigError
+
+        raise ConfigError(
+            f"depth teacher '{self.name}' does not support the deptr-mot profile "
+            "(it needs predict_trainer_clip: the trainer's own preprocessing of its input frames)"
+        )
 
 
 class Segmenter(Teacher):

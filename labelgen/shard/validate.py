@@ -11,10 +11,15 @@ import numpy as np
 from schemas import load_schema
 
 
-def _dtype_ok(ds: h5py.Dataset, want: str) -> bool:
+def _dtype_ok(ds: h5py.Dataset, want: str | list[str]) -> bool:
+    if isinstance(want, list):
+        return any(_dtype_ok(ds, w) for w in want)
     if want == "str":
         return h5py.check_string_dtype(ds.dtype) is not None
     return ds.dtype == np.dtype(want)
+
+
+_FREE = "__free__"  # key in dims listing the dimension names free per dataset
 
 
 def _shape_ok(name: str, shape: tuple[int, ...], want: list, dims: dict[str, int], errors: list[str]) -> None:
@@ -25,8 +30,8 @@ def _shape_ok(name: str, shape: tuple[int, ...], want: list, dims: dict[str, int
         if isinstance(sym, int):
             if got != sym:
                 errors.append(f"{name}: expected shape {tuple(want)}, got {shape}")
-        elif sym in ("C", "h", "w"):
-            continue  # free per dataset
+        elif sym in dims.get(_FREE, ("C", "h", "w")):
+            continue  # free per dataset (v1: C channels; v2: c channels, C clips)
         else:
             seen = dims.setdefault(sym, got)
             if seen != got:
@@ -73,16 +78,24 @@ def validate_shard(path: Path) -> list[str]:
             schema = load_schema(int(version))
         except ValueError as exc:
             return [str(exc)]
+        profile = f.attrs.get("profile", "default")
+        profile = profile.decode() if isinstance(profile, bytes) else profile
         for key, spec in schema["attributes"].items():
             if key not in f.attrs:
-                errors.append(f"missing root attribute {key}")
+                if profile in spec.get("profiles", [profile]):
+                    errors.append(f"missing root attribute {key}")
             else:
                 _check_attr(key, f.attrs[key], spec, errors)
-        dims: dict[str, int] = dict(schema["dimensions"])
+        dims: dict = dict(schema["dimensions"])
+        dims[_FREE] = tuple(schema.get("free_dimensions", ("C", "h", "w")))
         for group, gspec in schema["groups"].items():
             if group not in f:
-                if not gspec.get("optional"):
+                if not gspec.get("optional") or profile in gspec.get("profiles", []):
                     errors.append(f"missing group {group}")
+                continue
+            if "any_group" in gspec:
+                for name, sub in f[group].items():
+                    _check_subgroup(f"{group}/{name}", sub, gspec["any_group"], dims, errors)
                 continue
             if "datasets" in gspec:
                 for name, dspec in gspec["datasets"].items():
@@ -115,7 +128,104 @@ def validate_shard(path: Path) -> list[str]:
         if errors:
             return errors
         errors += _check_contents(f)
+        if profile == "deptr-mot" and not errors:
+            errors += _check_trainer_contents(f)
         return errors
+
+
+def _check_dataset(full: str, ds: object, dspec: dict, dims: dict[str, int], errors: list[str]) -> None:
+    if not isinstance(ds, h5py.Dataset):
+        errors.append(f"{full}: expected a dataset, got a group")
+        return
+    if not _dtype_ok(ds, dspec["dtype"]):
+        errors.append(f"{full}: expected dtype {dspec['dtype']}, got {ds.dtype}")
+    _shape_ok(full, ds.shape, dspec["shape"], dims, errors)
+    for attr, aspec in dspec.get("attributes", {}).items():
+        if attr not in ds.attrs:
+            errors.append(f"{full}: missing attribute {attr}")
+        else:
+            _check_attr(f"{full}:{attr}", ds.attrs[attr], aspec, errors)
+
+
+def _check_subgroup(path: str, group: object, spec: dict, dims: dict[str, int], errors: list[str]) -> None:
+    """One ``any_group`` member (e.g. trainer/480x2048) against its template."""
+    if not isinstance(group, h5py.Group):
+        errors.append(f"{path}: expected a group")
+        return
+    for key, aspec in spec.get("attributes", {}).items():
+        if key not in group.attrs:
+            errors.append(f"{path}: missing attribute {key}")
+        else:
+            _check_attr(f"{path}:{key}", group.attrs[key], aspec, errors)
+    for name, dspec in spec.get("datasets", {}).items():
+        if name not in group:
+            errors.append(f"missing dataset {path}/{name}")
+        else:
+            _check_dataset(f"{path}/{name}", group[name], dspec, dims, errors)
+    local = dict(dims)  # h, w of optional maps are free per dataset; C, L, F, N must agree
+    for name, dspec in spec.get("optional_datasets", {}).items():
+        if name in group:
+            _check_dataset(f"{path}/{name}", group[name], dspec, local, errors)
+    for sub, dspec in spec.get("any_dataset_in", {}).items():
+        if sub in group:
+            for name, ds in group[sub].items():
+                _check_dataset(f"{path}/{sub}/{name}", ds, dspec, dims, errors)
+
+
+def _check_trainer_contents(f: h5py.File) -> list[str]:
+    """deptr-mot invariants: the clip table follows (L, K), every target points at a box of the
+    frame its (clip, slot) names, every frame's boxes have one target per clip holding it, and
+    the targets are finite and non-negative (0 exactly for an empty mask)."""
+    errors: list[str] = []
+    length, interval = int(f.attrs["clip_length"]), int(f.attrs["clip_interval"])
+    rows = f["clips/rows"][()]
+    num_frames = f["frames/frame"].shape[0]
+    expected = np.arange(max(0, num_frames - (length - 1) * interval))[:, None] + interval * np.arange(length)[None]
+    if rows.shape != expected.shape or np.any(rows != expected):
+        errors.append(f"clips/rows is not every complete clip of {length} frames {interval} apart over {num_frames} frames")
+        return errors
+    try:
+        names = json.loads(f.attrs["trainer_inputs"])
+    except (TypeError, ValueError):
+        return ["attribute trainer_inputs: not a JSON list"]
+    if not isinstance(names, list) or sorted(map(str, names)) != sorted(f["trainer"].keys()):
+        errors.append(f"attribute trainer_inputs {names!r} does not list the groups of trainer/ ({', '.join(f['trainer'])})")
+        return errors
+    count = f["frames/instance_count"][()]
+    start = f["frames/instance_start"][()]
+    row_of_instance = np.repeat(np.arange(num_frames), count)
+    per_clip = count[rows].sum()
+    fmt = f.attrs["feature_format"]
+    for name in names:
+        g = f[f"trainer/{name}"]
+        clip, slot = g["targets/clip"][()], g["targets/slot"][()]
+        inst, depth = g["targets/instance"][()], g["targets/depth"][()]
+        where = f"trainer/{name}"
+        if clip.size != per_clip:
+            errors.append(f"{where}/targets has {clip.size} rows, the clips hold {per_clip} boxes")
+            continue
+        if np.any((clip < 0) | (clip >= rows.shape[0])) or np.any((slot < 0) | (slot >= length)) or np.any(
+            (inst < 0) | (inst >= row_of_instance.size)
+        ):
+            errors.append(f"{where}/targets: clip, slot or instance out of range")
+            continue
+        if np.any(row_of_instance[inst] != rows[clip, slot]):
+            errors.append(f"{where}/targets: an instance is not a box of the frame its (clip, slot) names")
+        want = np.concatenate([np.arange(start[r], start[r] + count[r]) for r in rows.ravel()]) if per_clip else inst
+        if np.any(inst != want):
+            errors.append(f"{where}/targets: rows are not every box of every (clip, slot), in order")
+        if not np.all(np.isfinite(depth)) or np.any(depth < 0):
+            errors.append(f"{where}/targets/depth: values must be finite and >= 0")
+        area = g["mask_area"][()]
+        height, width = (int(v) for v in g.attrs["input_hw"])
+        if np.any(area < 0) or np.any(area > height * width):
+            errors.append(f"{where}/mask_area: values must lie in [0, {height * width}]")
+        elif np.any((area[inst] == 0) & (depth != 0)):
+            errors.append(f"{where}/targets/depth: an empty mask must give 0, as the trainer computes")
+        for sub, wanted in (("aligned", ("loss-ready", "both")), ("features", ("raw", "both"))):
+            if (fmt in wanted) != (sub in g and len(g[sub]) > 0):
+                errors.append(f"{where}: feature_format {fmt} and the presence of {sub}/ disagree")
+    return errors
 
 
 def _check_contents(f: h5py.File) -> list[str]:

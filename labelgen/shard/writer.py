@@ -23,6 +23,8 @@ from schemas import CURRENT_VERSION
 from teachers.base import DepthKind
 
 COMPRESSIONS = ("none", "gzip", "lzf")
+FEATURE_DTYPES = ("float16", "float32")  # float32 keeps teacher maps exact (parity checks); float16 halves them
+DEFAULT_PROFILE = "default"
 
 
 def compression_kwargs(name: str) -> dict[str, Any]:
@@ -54,6 +56,80 @@ def _cat(parts: list[np.ndarray], dtype: Any, tail: tuple[int, ...] = ()) -> np.
     return np.concatenate(parts).astype(dtype) if parts else np.zeros((0, *tail), dtype)
 
 
+class TrainerInputWriter:
+    """The ``trainer/<input>`` group of a deptr-mot shard (see schemas/shard_v2.md): per-clip
+    targets, per-frame mask areas, and per-frame raw or loss-ready features at one trainer input."""
+
+    def __init__(self, file: h5py.File, name: str, hw: tuple[int, int], num_frames: int, num_clips: int,
+                 clip_length: int, depth_compression: dict[str, Any], feature_compression: dict[str, Any],
+                 feature_dtype: str = "float16") -> None:
+        self.name = name
+        self._group = file.create_group(f"trainer/{name}")
+        self._group.attrs["input_hw"] = np.asarray(hw, np.int64)
+        self._num_frames, self._num_clips, self._clip_length = num_frames, num_clips, clip_length
+        self._depth_compression, self._feature_compression = depth_compression, feature_compression
+        self._feature_dtype = np.dtype(feature_dtype)
+        self._clip: list[np.ndarray] = []
+        self._slot: list[np.ndarray] = []
+        self._instance: list[np.ndarray] = []
+        self._target: list[np.ndarray] = []
+        self._mask_area: list[np.ndarray] = []
+        self._datasets: dict[str, h5py.Dataset] = {}
+
+    def add_targets(self, clip: int, slot: int, first_instance: int, targets: np.ndarray) -> None:
+        """Targets (n,) float32 of the n boxes of the frame at ``slot`` of ``clip``, whose instance
+        rows start at ``first_instance``. Call in (clip, slot) order."""
+        n = targets.shape[0]
+        self._clip.append(np.full(n, clip, np.int32))
+        self._slot.append(np.full(n, slot, np.int32))
+        self._instance.append(np.arange(first_instance, first_instance + n, dtype=np.int64))
+        self._target.append(targets.astype(np.float32))
+
+    def add_mask_area(self, row: int, area: np.ndarray) -> None:
+        """Mask pixels (n,) of frame ``row``'s boxes at this input; call in row order."""
+        if row != len(self._mask_area):
+            raise ValueError(f"trainer input {self.name}: mask areas of row {row} after {len(self._mask_area)} rows")
+        self._mask_area.append(area.astype(np.int32))
+
+    def _dataset(self, key: str, shape: tuple[int, ...], chunk: tuple[int, ...], compression: dict[str, Any],
+                 dtype: np.dtype) -> h5py.Dataset:
+        ds = self._datasets.get(key)
+        if ds is None:
+            ds = self._datasets[key] = self._group.create_dataset(key, shape, dtype, chunks=chunk, **compression)
+        return ds
+
+    def add_feature(self, row: int, name: str, data: np.ndarray, stride: float) -> None:
+        """Raw teacher map (C, h, w) of frame ``row``."""
+        ds = self._dataset(
+            f"features/{name}", (self._num_frames, *data.shape), (1, *data.shape), self._feature_compression, self._feature_dtype
+        )
+        ds.attrs["stride"] = float(stride)
+        ds[row] = data.astype(self._feature_dtype)
+
+    def add_aligned(self, row: int, name: str, data: np.ndarray, detector_stride: int, source_channels: int) -> None:
+        """Loss-ready map (c, h, w) of frame ``row``: resampled to the detector map at ``detector_stride``."""
+        ds = self._dataset(
+            f"aligned/{name}", (self._num_frames, *data.shape), (1, *data.shape), self._feature_compression, self._feature_dtype
+        )
+        ds.attrs["detector_stride"] = int(detector_stride)
+        ds.attrs["source_channels"] = int(source_channels)
+        ds[row] = data.astype(self._feature_dtype)
+
+    def add_clip_depth(self, clip: int, slot: int, depth: np.ndarray) -> None:
+        """The depth ``y`` (H, W) of ``slot`` of ``clip`` at this input (``--save-depth``)."""
+        shape = (self._num_clips, self._clip_length, *depth.shape)
+        ds = self._dataset("depth", shape, (1, 1, *depth.shape), self._depth_compression, np.dtype(np.float16))
+        ds[clip, slot] = depth.astype(np.float16)
+
+    def finish(self) -> None:
+        targets = self._group.create_group("targets")
+        targets["clip"] = _cat(self._clip, np.int32)
+        targets["slot"] = _cat(self._slot, np.int32)
+        targets["instance"] = _cat(self._instance, np.int64)
+        targets["depth"] = _cat(self._target, np.float32)
+        self._group["mask_area"] = _cat(self._mask_area, np.int32)
+
+
 class ShardWriter:
     """Streams the frames of one sequence into ``path`` (see schemas/shard_v1.md).
 
@@ -62,7 +138,8 @@ class ShardWriter:
     """
 
     def __init__(
-        self, path: Path, num_frames: int, depth_compression: str = "gzip", feature_compression: str = "none"
+        self, path: Path, num_frames: int, depth_compression: str = "gzip", feature_compression: str = "none",
+        feature_dtype: str = "float16",
     ) -> None:
         self.path = Path(path)
         self.partial_path = partial_path(self.path)
@@ -76,12 +153,17 @@ class ShardWriter:
         # ~15% while reading them ~10x slower, and the trainer reads features every step.
         self._depth_compression = compression_kwargs(depth_compression)
         self._feature_compression = compression_kwargs(feature_compression)
+        if feature_dtype not in FEATURE_DTYPES:
+            raise ValueError(f"unknown feature dtype {feature_dtype!r}; choose from {', '.join(FEATURE_DTYPES)}")
+        self._feature_dtype = feature_dtype
         self._cols = _Columns()
         self._frame_numbers: list[int] = []
         self._images: list[str] = []
         self._counts: list[int] = []
         self._depth_ds: h5py.Dataset | None = None
         self._feature_ds: dict[str, h5py.Dataset] = {}
+        self._clip_rows: np.ndarray | None = None
+        self._trainer: list[TrainerInputWriter] = []
 
     def __enter__(self) -> "ShardWriter":
         return self
@@ -95,6 +177,22 @@ class ShardWriter:
         if self._file.id.valid:
             self._file.close()
         self.partial_path.unlink(missing_ok=True)
+
+    def set_clips(self, rows: np.ndarray) -> None:
+        """The deptr-mot clip table: (C, L) int32 frame rows of every clip (clip number = row)."""
+        self._clip_rows = np.asarray(rows, np.int32)
+        self._file["clips/rows"] = self._clip_rows
+
+    def trainer_input(self, name: str, hw: tuple[int, int]) -> TrainerInputWriter:
+        """A writer for the ``trainer/<name>`` group (after :meth:`set_clips`)."""
+        if self._clip_rows is None:
+            raise ValueError("set_clips before trainer_input")
+        writer = TrainerInputWriter(
+            self._file, name, hw, self.num_frames, *self._clip_rows.shape, self._depth_compression,
+            self._feature_compression, self._feature_dtype,
+        )
+        self._trainer.append(writer)
+        return writer
 
     def add_frame(
         self,
@@ -137,12 +235,12 @@ class ShardWriter:
             ds = self._feature_ds.get(name)
             if ds is None:
                 ds = self._file.create_dataset(
-                    f"features/{name}", (self.num_frames, *data.shape), np.float16,
+                    f"features/{name}", (self.num_frames, *data.shape), self._feature_dtype,
                     chunks=(1, *data.shape), **self._feature_compression,
                 )
                 ds.attrs["stride"] = float(stride)
                 self._feature_ds[name] = ds
-            ds[index] = data.astype(np.float16)
+            ds[index] = data.astype(self._feature_dtype)
 
     def finish(
         self,
@@ -173,13 +271,16 @@ class ShardWriter:
         f.create_dataset("image", data=np.asarray(self._images, dtype=object), dtype=h5py.string_dtype())
         f["instance_start"] = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
         f["instance_count"] = counts
+        for trainer in self._trainer:
+            trainer.finish()
         root = self._file.attrs
         root["schema_version"] = CURRENT_VERSION
+        root["profile"] = DEFAULT_PROFILE
         root["depth_kind"] = kind.value
         root["depth_norm_low"] = float(low)
         root["depth_norm_high"] = float(high)
         for key, value in attrs.items():
-            root[key] = json.dumps(value, sort_keys=True) if isinstance(value, dict) else value
+            root[key] = json.dumps(value, sort_keys=True) if isinstance(value, (dict, list)) else value
         self._file.close()
         os.replace(self.partial_path, self.path)
         return self.path

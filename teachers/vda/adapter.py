@@ -31,7 +31,16 @@ from typing import TYPE_CHECKING, Any, ClassVar, Mapping, Sequence
 import numpy as np
 
 from labelgen.errors import ConfigError
-from teachers.base import DepthKind, DepthPrediction, DepthTeacher, FeatureMap, Option, WindowInput, sha256_file
+from teachers.base import (
+    DepthKind,
+    DepthPrediction,
+    DepthTeacher,
+    FeatureMap,
+    Option,
+    TrainerClip,
+    WindowInput,
+    sha256_file,
+)
 
 if TYPE_CHECKING:
     import torch
@@ -117,11 +126,7 @@ class VideoDepthAnythingTeacher(DepthTeacher):
         from teachers.vda.long_video import inference_autocast, run_window
         from teachers.vda.preprocess import effective_input_size, network_size, prepare_frames
 
-        unknown = [name for name in features if name not in self.feature_strides]
-        if unknown:
-            raise ConfigError(
-                f"teacher 'vda': unknown feature(s) {', '.join(unknown)}; known: {', '.join(self.feature_strides)}"
-            )
+        self._check_features(features)
         frames, height, width = window.images.shape[:3]
         if frames > self.max_window:
             raise ConfigError(f"teacher 'vda': a window has at most {self.max_window} frames, got {frames}")
@@ -142,12 +147,51 @@ class VideoDepthAnythingTeacher(DepthTeacher):
             with torch.inference_mode(), inference_autocast(self._torch_device):
                 own = dict(zip(maps, self._model.reassemble(inputs[:2])))
             maps = {name: torch.cat([own[name], maps[name][2:]]) for name in maps}
+        out = self._feature_maps(maps, features)
+        return DepthPrediction(depth=np.ascontiguousarray(depth, dtype=np.float32), kind=self.kind, features=out)
+
+
+    def predict_trainer_clip(self, clip: TrainerClip, features: Sequence[str] = ()) -> DepthPrediction:
+        """Depth (T, H, W) at the trainer's input size, as DepTR-MOT computes it online.
+
+        One forward over the whole clip of trainer input frames (T, 3, H, W) in [0, 1]
+        (:func:`teachers.vda.preprocess.trainer_network_input`), the head's output resized back
+        to (H, W) bilinearly (align_corners=True) and clamped at 0; features are the per-frame
+        reassemble maps at the network input's patch grid (strides as in ``feature_strides``).
+        """
+        import torch
+
+        from teachers.vda.long_video import run_window
+        from teachers.vda.preprocess import trainer_network_input
+
+        self._check_features(features)
+        frames, _, height, width = clip.images.shape
+        if frames > self.max_window:
+            raise ConfigError(f"teacher 'vda': a clip has at most {self.max_window} frames, got {frames}")
+        inputs = trainer_network_input(torch.from_numpy(clip.images).to(self._torch_device))
+        depth, maps = run_window(self._model, inputs, (height, width))
+        return DepthPrediction(
+            depth=np.ascontiguousarray(np.maximum(depth, 0), dtype=np.float32),
+            kind=self.kind,
+            features=self._feature_maps(maps, features),
+        )
+
+    def _check_features(self, features: Sequence[str]) -> None:
+        unknown = [name for name in features if name not in self.feature_strides]
+        if unknown:
+            raise ConfigError(
+                f"teacher 'vda': unknown feature(s) {', '.join(unknown)}; known: {', '.join(self.feature_strides)}"
+            )
+
+    def _feature_maps(self, maps: "dict[str, torch.Tensor]", features: Sequence[str]) -> dict[str, FeatureMap]:
+        """The requested maps as host arrays: float16 on CUDA, float32 on CPU."""
+        import torch
+
         dtype = torch.float16 if self._torch_device.type == "cuda" else torch.float32
-        out = {
+        return {
             name: FeatureMap(data=maps[name].to(dtype).cpu().numpy(), stride=self.feature_strides[name])
             for name in features
         }
-        return DepthPrediction(depth=np.ascontiguousarray(depth, dtype=np.float32), kind=self.kind, features=out)
 
 
 def _load_model(path: Path, size: str, device: "torch.device") -> "VideoDepthAnything":

@@ -6,6 +6,10 @@ bicubically (cv2) keeping its aspect ratio so that both sides are at least the i
 multiples of 14 (:func:`network_size`), normalised with the ImageNet mean and std, and put
 channels-first. Output: depth maps are resized back to the frame size bilinearly with
 ``align_corners=True``.
+
+The DepTR-MOT trainer feeds VDA differently (``deptr-mot`` profile, ../shared/parity/deptr/SPEC.md
+(c)): its own input frames in [0, 1], not normalised, resized by VDA's forward to the nearest
+multiples of 14 (:func:`trainer_network_input`).
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ import torch.nn.functional as F
 from teachers.imaging import PATCH as PATCH_SIZE
 from teachers.imaging import network_size, normalised_input
 
-__all__ = ["effective_input_size", "network_size", "prepare_frames", "resize_depth"]
+__all__ = ["effective_input_size", "network_size", "prepare_frames", "resize_depth", "trainer_network_input"]
 
 _WIDEST_RATIO = 1.78  # frames with a longer/shorter side ratio above this get a smaller input size
 
@@ -43,3 +47,14 @@ def prepare_frames(frames: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
 def resize_depth(depth: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """Depth (T, h, w) -> float32 (T, H, W) for size (H, W): bilinear, align_corners=True."""
     return F.interpolate(depth[:, None].float(), size=size, mode="bilinear", align_corners=True)[:, 0]
+
+
+def trainer_network_input(images: torch.Tensor) -> torch.Tensor:
+    """DepTR-MOT's VDA input: (T, 3, H, W) float in [0, 1] -> (T, 3, h, w) with h, w = H, W rounded
+    to the nearest multiple of 14 (Python ``round``: ties to even), resized bilinearly with
+    ``align_corners=True``; no ImageNet normalisation. Unchanged when H, W are already multiples."""
+    height, width = images.shape[-2:]
+    size = (round(height / PATCH_SIZE) * PATCH_SIZE, round(width / PATCH_SIZE) * PATCH_SIZE)
+    if size == (height, width):
+        return images
+    return F.interpolate(images, size=size, mode="bilinear", align_corners=True)
