@@ -36,7 +36,10 @@ def export_coco_command(shards: tuple[Path, ...], out_file: Path) -> None:
     """Export SHARDS (files or folders of *.h5) as one COCO-with-depth JSON file.
 
     Images are named <sequence>/<image path in the sequence>, relative to the split folder;
-    each annotation carries track_id, depth, depth_norm (0 = near) and flags.
+    each annotation carries track_id, depth, depth_norm (0 = near), flags and the booleans
+    depth_valid / depth_norm_valid (where false the value is the placeholder 0.0; the file
+    holds no null). info.sequences gives each sequence's depth_kind and profile; info.depth_kind
+    and info.profile are the shared value or "mixed" (explained in info.notes).
     """
     from labelgen.export import export_coco
 

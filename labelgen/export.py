@@ -1,17 +1,43 @@
 """COCO-with-depth export of shards.
 
-``export_coco(shards, out_file)`` writes one COCO detection file for all shards:
+``export_coco(shards, out_file)`` writes one COCO detection file for all shards. The file holds
+no ``null`` and no NaN anywhere (the JSON writer runs with ``allow_nan=False``), so a loader
+that reads ``depth`` from every annotation (the DepTR-MOT trainer builds its dataset this way)
+always gets a number; validity is carried by explicit boolean fields instead.
 
 * ``images``: ``id`` (1-based, in shard then frame order), ``file_name`` =
   ``<sequence>/<frames.image>`` (e.g. ``MOT17-02-FRCNN/img1/000001.jpg``, relative to the
   split folder), ``width``, ``height`` (pixels), ``frame`` (gt frame number), ``sequence``.
 * ``annotations``: ``id``, ``image_id``, ``bbox`` (x, y, w, h pixels), ``area`` (w * h),
-  ``iscrowd`` 0, ``category_id`` (the gt class), ``track_id``, ``visibility``, ``depth`` (units
-  of the sequence's ``depth_kind``), ``depth_norm`` ([0, 1], 0 = near), ``flags`` (bit flags of
-  the shard). A depth without a valid value (NaN in the shard) is ``null``.
+  ``iscrowd`` 0, ``category_id`` (the gt class), ``track_id``, ``visibility``, ``flags`` (bit
+  flags of the shard), and
+
+  - ``depth``: the soft depth label, in the units of the sequence's ``depth_kind``;
+    ``depth_valid``: false where the shard's depth is not finite (NaN: no mask pixel with a
+    depth), and then ``depth`` is ``0.0`` (:data:`INVALID_DEPTH`), a placeholder, never a
+    depth: a loader must mask the depth loss with ``depth_valid``.
+  - ``depth_norm``: the depth mapped to [0, 1] (0 = near, 1 = far for every kind) with the
+    sequence's normalisation constants; ``depth_norm_valid``: false where it is undefined,
+    and then ``depth_norm`` is ``0.0``. It is undefined wherever ``depth_valid`` is false *and*
+    for every annotation of a sequence whose constants are unknown (NaN, or high <= low; see
+    ``info.sequences``), so the two flags can differ: ``depth_norm_valid`` implies
+    ``depth_valid``, not the reverse.
+
+  The depth kind is *not* repeated per annotation (it would add a string to every one of
+  possibly millions of annotations): an annotation's kind is
+  ``info.sequences[images[image_id].sequence].depth_kind``, or ``info.depth_kind`` when that
+  is not ``"mixed"``.
 * ``categories``: one per class present, named after ``labelgen.mot.boxes.MOT_CLASSES``.
-* ``info.sequences``: per sequence its ``depth_kind``, ``depth_norm_low``/``high`` and shard,
-  since depth units differ between sequences labelled by different teachers.
+* ``info.sequences``: per sequence (depth units differ between sequences labelled by different
+  teachers) its ``shard`` (path), ``dataset`` (omitted when the shard does not record it),
+  ``depth_kind``, ``profile`` (the shard's labelling profile, root attribute ``profile``;
+  schema v1 shards lack it and count as ``"default"``), ``depth_norm_valid`` (true when both
+  constants are finite and high > low) and ``depth_norm_low`` / ``depth_norm_high``, each
+  present only when finite (omitted, not null, when unknown).
+* ``info.depth_kind`` / ``info.profile``: the value every sequence shares, or ``"mixed"`` when
+  they differ; ``info.notes`` (a list of strings, possibly empty) then says which sequences
+  have which value, and also counts annotations with ``depth_valid`` / ``depth_norm_valid``
+  false and names sequences without normalisation constants.
 """
 
 from __future__ import annotations
@@ -27,12 +53,19 @@ from labelgen.errors import ConfigError
 from labelgen.mot.boxes import MOT_CLASSES
 from labelgen.shard.reader import Shard, image_size, open_shard
 
+INVALID_DEPTH = 0.0  # ``depth`` / ``depth_norm`` written where the value is not valid
+MIXED = "mixed"  # info.depth_kind / info.profile when sequences differ
+
+
 def category_name(cls: int) -> str:
     return MOT_CLASSES.get(int(cls), f"class_{int(cls)}")
 
 
-def _finite_or_none(values: np.ndarray) -> list[float | None]:
-    return [v if np.isfinite(v) else None for v in values.tolist()]
+def _valid_values(values: np.ndarray) -> tuple[list[float], list[bool]]:
+    """(values with non-finite ones replaced by INVALID_DEPTH, finite mask) as Python lists."""
+    values = np.asarray(values)
+    valid = np.isfinite(values)
+    return np.where(valid, values, INVALID_DEPTH).tolist(), valid.tolist()
 
 
 def coco_dict(shard_paths: Iterable[str | Path]) -> dict[str, Any]:
@@ -53,30 +86,74 @@ def coco_dict(shard_paths: Iterable[str | Path]) -> dict[str, Any]:
                 )
             sequences[shard.sequence] = _sequence_info(shard)
             _add_shard(shard, images, annotations, classes)
+    notes: list[str] = []
+    info: dict[str, Any] = {
+        "description": "labelgen COCO-with-depth export",
+        "depth_kind": _agreed(sequences, "depth_kind", "depth kinds", notes,
+                              "depth values are not comparable across these sequences; read each "
+                              "annotation's kind from info.sequences[<image sequence>].depth_kind"),
+        "profile": _agreed(sequences, "profile", "labelling profiles", notes,
+                           "labels were produced under different profiles"),
+        "notes": notes,
+        "sequences": sequences,
+    }
+    no_norm = [name for name, seq in sequences.items() if not seq["depth_norm_valid"]]
+    if no_norm:
+        notes.append(
+            f"no depth normalisation constants for {', '.join(no_norm)}: depth_norm_valid is false "
+            "for all their annotations"
+        )
+    bad_depth = sum(not a["depth_valid"] for a in annotations)
+    bad_norm = sum(not a["depth_norm_valid"] for a in annotations)
+    if bad_depth or bad_norm:
+        notes.append(
+            f"{bad_depth} of {len(annotations)} annotations have depth_valid false and {bad_norm} have "
+            f"depth_norm_valid false; their depth / depth_norm is the placeholder {INVALID_DEPTH}"
+        )
     return {
-        "info": {"description": "labelgen COCO-with-depth export", "sequences": sequences},
+        "info": info,
         "images": images,
         "annotations": annotations,
         "categories": [{"id": c, "name": category_name(c), "supercategory": "mot"} for c in sorted(classes)],
     }
 
 
+def _agreed(sequences: dict[str, dict[str, Any]], key: str, what: str, notes: list[str], why: str) -> str:
+    """The ``key`` every sequence shares, else MIXED with a note on which sequence has which."""
+    groups: dict[str, list[str]] = {}
+    for name, seq in sequences.items():
+        groups.setdefault(seq[key], []).append(name)
+    if len(groups) == 1:
+        return next(iter(groups))
+    listed = "; ".join(f"{value}: {', '.join(names)}" for value, names in sorted(groups.items()))
+    notes.append(f"{key} is {MIXED!r}: the sequences have different {what} ({listed}); {why}")
+    return MIXED
+
+
 def _sequence_info(shard: Shard) -> dict[str, Any]:
     low, high = shard.norm
-    return {
-        "shard": str(shard.path),
-        "dataset": shard.attrs.get("dataset"),
-        "depth_kind": shard.depth_kind.value,
-        "depth_norm_low": low if np.isfinite(low) else None,
-        "depth_norm_high": high if np.isfinite(high) else None,
-    }
+    out: dict[str, Any] = {"shard": str(shard.path)}
+    dataset = shard.attrs.get("dataset")
+    if dataset is not None:
+        out["dataset"] = str(dataset)
+    out["depth_kind"] = shard.depth_kind.value
+    out["profile"] = shard.profile
+    out["depth_norm_valid"] = bool(np.isfinite(low) and np.isfinite(high) and high > low)
+    if np.isfinite(low):
+        out["depth_norm_low"] = low
+    if np.isfinite(high):
+        out["depth_norm_high"] = high
+    return out
 
 
 def _add_shard(shard: Shard, images: list[dict], annotations: list[dict], classes: set[int]) -> None:
     width, height = image_size(shard.attrs, shard.path)
     frames = shard.frames
     inst = shard.instances
-    depth_norm = shard.normalised_depth(inst["depth"])
+    raw = np.asarray(inst["depth"])
+    depth, depth_valid = _valid_values(raw)
+    # normalise clips +-inf to 0 / 1: a depth_norm is valid only where the depth is
+    norm, norm_valid = _valid_values(np.where(np.isfinite(raw), shard.normalised_depth(raw), np.nan))
     for row in range(shard.num_frames):
         image_id = len(images) + 1
         images.append({
@@ -89,13 +166,10 @@ def _add_shard(shard: Shard, images: list[dict], annotations: list[dict], classe
         })
         start = int(frames["instance_start"][row])
         stop = start + int(frames["instance_count"][row])
-        boxes = inst["box"][start:stop]
-        depth = _finite_or_none(inst["depth"][start:stop])
-        norm = _finite_or_none(depth_norm[start:stop])
-        for k, i in enumerate(range(start, stop)):
+        for i in range(start, stop):
             cls = int(inst["class"][i])
             classes.add(cls)
-            x, y, w, h = boxes[k].tolist()
+            x, y, w, h = inst["box"][i].tolist()
             annotations.append({
                 "id": len(annotations) + 1,
                 "image_id": image_id,
@@ -105,8 +179,10 @@ def _add_shard(shard: Shard, images: list[dict], annotations: list[dict], classe
                 "category_id": cls,
                 "track_id": int(inst["track_id"][i]),
                 "visibility": float(inst["visibility"][i]),
-                "depth": depth[k],
-                "depth_norm": norm[k],
+                "depth": depth[i],
+                "depth_valid": depth_valid[i],
+                "depth_norm": norm[i],
+                "depth_norm_valid": norm_valid[i],
                 "flags": int(inst["flags"][i]),
             })
 
