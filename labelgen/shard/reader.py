@@ -192,11 +192,87 @@ class Shard:
             raise ShardError(f"{self.path}: no feature '{name}' (has: {', '.join(self.feature_names) or 'none'})")
         return self._file[f"features/{name}"][index]
 
+    @property
+    def profile(self) -> str:
+        """The labelling profile: ``default`` (also every schema v1 shard) or ``deptr-mot``."""
+        return str(self.attrs.get("profile", "default"))
+
+    @property
+    def clip_rows(self) -> np.ndarray:
+        """(C, L) int32 frame rows of every training clip (deptr-mot shards)."""
+        if "clips/rows" not in self._file:
+            raise ShardError(f"{self.path}: no training clips (profile {self.profile}; clips are written by --profile deptr-mot)")
+        return self._file["clips/rows"][()]
+
+    @property
+    def trainer_inputs(self) -> list[str]:
+        """Names of the trainer inputs this shard holds targets for (deptr-mot), e.g. ['480x2048', 'native']."""
+        raw = self.attrs.get("trainer_inputs")
+        return list(json.loads(raw)) if isinstance(raw, str) else []
+
+    def trainer(self, name: str) -> "TrainerTargets":
+        """The per-clip targets and features of trainer input ``name``."""
+        if name not in self.trainer_inputs or f"trainer/{name}" not in self._file:
+            raise ShardError(
+                f"{self.path}: no trainer input {name!r} (has: {', '.join(self.trainer_inputs) or 'none'})"
+            )
+        return TrainerTargets(self, self._file[f"trainer/{name}"])
+
     def __repr__(self) -> str:
         return (
             f"Shard({self.path.name}: {self.num_frames} frames, {self.instances.num_rows} instances, "
-            f"depth_kind={self.attrs.get('depth_kind')}, features={self.feature_names})"
+            f"depth_kind={self.attrs.get('depth_kind')}, profile={self.profile}, features={self.feature_names})"
         )
+
+
+class TrainerTargets:
+    """One ``trainer/<input>`` group of a deptr-mot shard (schemas/shard_v2.md)."""
+
+    def __init__(self, shard: Shard, group: h5py.Group) -> None:
+        self.shard = shard
+        self.group = group
+        self.name = group.name.rsplit("/", 1)[-1]
+        self._targets: Table | None = None
+
+    @property
+    def input_hw(self) -> tuple[int, int]:
+        """(height, width) of the trainer's input frames."""
+        height, width = (int(v) for v in self.group.attrs["input_hw"])
+        return height, width
+
+    @property
+    def targets(self) -> Table:
+        """Columns ``clip``, ``slot``, ``instance`` (row in instances) and ``depth`` (the trainer's target)."""
+        if self._targets is None:
+            self._targets = Table({k: ds[()] for k, ds in self.group["targets"].items()})
+        return self._targets
+
+    @property
+    def mask_area(self) -> np.ndarray:
+        """(N,) int32 full-frame mask pixels of every instance at this input."""
+        return self.group["mask_area"][()]
+
+    def clip_targets(self, clip: int) -> Table:
+        """The target rows of clip ``clip``, in (slot, instance) order."""
+        clips = self.targets["clip"]
+        lo, hi = np.searchsorted(clips, [clip, clip + 1])
+        return self.targets.rows(int(lo), int(hi))
+
+    def feature_names(self, kind: str = "aligned") -> list[str]:
+        """Maps stored as ``aligned`` (loss-ready) or ``features`` (raw)."""
+        return list(self.group[kind].keys()) if kind in self.group else []
+
+    def feature(self, name: str, row: int, kind: str = "aligned") -> np.ndarray:
+        """Map ``name`` of frame row ``row``: (c, h, w) as stored (float16 or float32)."""
+        if name not in self.feature_names(kind):
+            raise ShardError(
+                f"{self.shard.path}: trainer input {self.name} has no {kind} feature {name!r} "
+                f"(has: {', '.join(self.feature_names(kind)) or 'none'})"
+            )
+        return self.group[f"{kind}/{name}"][row]
+
+    def __repr__(self) -> str:
+        return f"TrainerTargets({self.name}: input {self.input_hw}, {self.targets.num_rows} targets)"
 
 
 ImageRoot = str | Path | Mapping[str, str | Path] | None
@@ -229,5 +305,5 @@ def image_size(attrs: Mapping[str, Any], path: str | Path) -> tuple[int, int]:
 
 
 def open_shard(path: str | Path) -> Shard:
-    """Open a shard for reading (see schemas/shard_v1.md for the layout)."""
+    """Open a shard for reading (see schemas/shard_v2.md for the layout; v1 shards read the same)."""
     return Shard(Path(path))

@@ -11,7 +11,6 @@ pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
 import hf_tiny  # noqa: E402  (tests/teachers is on sys.path under pytest's default import mode)
-import vda_recipe  # noqa: E402
 from click.testing import CliRunner  # noqa: E402
 
 from labelgen import open_shard  # noqa: E402
@@ -56,15 +55,6 @@ def test_run_writes_valid_shards_with_hf_teachers(
         assert teachers["depth"]["checkpoints"] == {str(models["depth"]): sha256_dir(models["depth"])}
         assert teachers["segmenter"]["name"] == segmenter
         assert teachers["segmenter"]["checkpoints"] == {str(models[segmenter]): sha256_dir(models[segmenter])}
-
-
-@pytest.fixture(scope="module")
-def vda_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    import torch
-
-    path = tmp_path_factory.mktemp("vda") / "video_depth_anything_vits.pth"
-    torch.save(vda_recipe.state_dict(), path)
-    return path
 
 
 @pytest.mark.parametrize("mode, window, stride", [("engine", 4, 2), ("official", 32, 22)])
