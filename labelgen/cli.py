@@ -247,7 +247,17 @@ def inspect(shard: Path) -> None:
         inst = s.instances
         click.secho(f"{shard}  (schema v{a.get('schema_version')}, labelgen {a.get('labelgen_version')})", bold=True)
         click.echo(f"  sequence     {a.get('sequence')}  ({a.get('dataset')})  {a.get('image_size')[0]}x{a.get('image_size')[1]}")
-        click.echo(f"  frames       {s.num_frames}, window {a.get('window')} stride {a.get('stride')}, {len(a.get('window_scale', []))} windows")
+        if s.profile == "deptr-mot":
+            clips = s.clip_rows
+            click.echo(
+                f"  frames       {s.num_frames}; profile deptr-mot: {clips.shape[0]} clips of {a.get('clip_length')} frames "
+                f"{a.get('clip_interval')} apart"
+            )
+        else:
+            click.echo(
+                f"  frames       {s.num_frames}, window {a.get('window')} stride {a.get('stride')}, "
+                f"{len(a.get('window_scale', []))} windows (profile {s.profile})"
+            )
         for role in ("depth", "segmenter"):
             t = a["teachers"][role]
             tag = "  [STAND-IN]" if t.get("stand_in") else ""
@@ -266,6 +276,19 @@ def inspect(shard: Path) -> None:
             for bit, name in FLAG_NAMES.items():
                 k = int(np.count_nonzero(inst["flags"] & bit))
                 click.echo(f"  flag {name:<18} {k:>6} ({100 * k / n:.1f}%)")
+        for name in s.trainer_inputs:
+            trainer = s.trainer(name)
+            height, width = trainer.input_hw
+            targets = trainer.targets["depth"]
+            empty = int(np.count_nonzero(trainer.mask_area == 0))
+            click.echo(
+                f"  trainer      {name} ({height}x{width}): {targets.size} clip targets, "
+                f"median {np.median(targets) if targets.size else float('nan'):.4g}, {empty} empty masks (target 0)"
+            )
+            for kind in ("aligned", "features"):
+                for feature in trainer.feature_names(kind):
+                    ds = trainer.group[f"{kind}/{feature}"]
+                    click.echo(f"               {kind} {feature} {tuple(ds.shape)} {ds.dtype}")
         if s.has_depth:
             click.echo(f"  depth maps   {tuple(s.h5['depth'].shape)} float16")
         for name in s.feature_names:

@@ -71,13 +71,18 @@ class RunConfig:
             self.deptr_settings()  # checks its options now, before any teacher loads
 
     def deptr_settings(self) -> DeptrSettings:
-        """The deptr-mot profile's settings; features default to layer_2..layer_4."""
+        """The deptr-mot profile's settings; features default to those of layer_2..layer_4 the
+        depth teacher offers (the alignment loss's maps; none for the stand-ins)."""
+        features = tuple(self.features)
+        if not features:
+            depth_cls, _ = registry.resolve(registry.DEPTH, self.depth)
+            features = tuple(f for f in DEFAULT_FEATURES if f in depth_cls.feature_strides)
         return DeptrSettings(
             clip_length=self.clip_length,
             clip_interval=self.clip_interval,
             inputs=tuple(self.trainer_inputs),
             feature_format=self.feature_format,
-            features=tuple(self.features) or DEFAULT_FEATURES,
+            features=features,
             save_depth=self.save_depth,
         )
 

@@ -200,6 +200,16 @@ class SegmentRequest:
         x0, y0, x1, y1 = (int(v) for v in self.regions[i])
         return x0, y0, x1, y1
 
+    def box_region(self, i: int) -> tuple[int, int, int, int]:
+        """The pixel region box ``i`` itself covers (columns floor(x) <= c < ceil(x + w), same for
+        rows), clipped to the image. Equals ``region_of(i)`` unless the caller asked for larger
+        regions (e.g. full-frame masks), which box-based segmenters then fill with :func:`place`."""
+        height, width = self.image.shape[:2]
+        x, y, w, h = (float(v) for v in self.boxes[i])
+        x0, y0 = max(0, int(np.floor(x))), max(0, int(np.floor(y)))
+        x1, y1 = min(width, int(np.ceil(x + w))), min(height, int(np.ceil(y + h)))
+        return x0, y0, max(x0, x1), max(y0, y1)
+
 
 @dataclass
 class MaskSet:
@@ -224,6 +234,20 @@ class MaskSet:
         for i, mask in enumerate(self.masks):
             x0, y0, x1, y1 = request.region_of(i)
             check_array(f"MaskSet.masks[{i}]", mask, (y1 - y0, x1 - x0), np.bool_)
+
+
+def place(mask: np.ndarray, source: tuple[int, int, int, int], target: tuple[int, int, int, int]) -> np.ndarray:
+    """``mask`` over region ``source`` (x0, y0, x1, y1) re-cut to region ``target``: the part
+    inside ``target`` kept, pixels of ``target`` outside ``source`` False."""
+    if source == target:
+        return mask
+    sx0, sy0, sx1, sy1 = source
+    tx0, ty0, tx1, ty1 = target
+    out = np.zeros((ty1 - ty0, tx1 - tx0), bool)
+    ix0, iy0, ix1, iy1 = max(sx0, tx0), max(sy0, ty0), min(sx1, tx1), min(sy1, ty1)
+    if ix1 > ix0 and iy1 > iy0:
+        out[iy0 - ty0 : iy1 - ty0, ix0 - tx0 : ix1 - tx0] = mask[iy0 - sy0 : iy1 - sy0, ix0 - sx0 : ix1 - sx0]
+    return out
 
 
 class Teacher:
@@ -265,6 +289,9 @@ class DepthTeacher(Teacher):
     # (window, stride) the teacher insists on, or None. With aligns_windows the engine then steps
     # windows at 0, S, 2S, ... and pads the last one by repeating the last frame.
     required_window: tuple[int, int] | None = None
+    # True when a frame's depth depends on that frame alone (no temporal model): such a teacher
+    # serves the deptr-mot profile through predict() on the trainer's frames.
+    frames_are_independent: ClassVar[bool] = False
 
     def available_features(self) -> Mapping[str, float]:
         return self.feature_strides
@@ -277,13 +304,29 @@ class DepthTeacher(Teacher):
 
     def predict_trainer_clip(self, clip: TrainerClip, features: Sequence[str] = ()) -> DepthPrediction:
         """Depth (T, H, W) at the clip's input size, computed the way the DepTR-MOT trainer runs
-        this teacher online (the ``deptr-mot`` profile). Teachers that cannot do so raise."""
+        this teacher online (the ``deptr-mot`` profile).
+
+        A real teacher implements the trainer's own preprocessing. A teacher whose depth of a
+        frame depends on that frame alone (``frames_are_independent``, the stand-ins) runs
+        :meth:`predict` on the clip's frames (as uint8) and resizes each map bilinearly to (H, W).
+        """
         from labelgen.errors import ConfigError
 
-        raise ConfigError(
-            f"depth teacher '{self.name}' does not support the deptr-mot profile "
-            "(it needs predict_trainer_clip: the trainer's own preprocessing of its input frames)"
-        )
+        if not self.frames_are_independent:
+            raise ConfigError(
+                f"depth teacher '{self.name}' does not support the deptr-mot profile "
+                "(it needs predict_trainer_clip: the trainer's own preprocessing of its input frames)"
+            )
+        import cv2
+
+        images = np.clip(np.rint(clip.images.transpose(0, 2, 3, 1) * 255), 0, 255).astype(np.uint8)
+        prediction = self.predict(WindowInput(images, clip.image_paths, clip.frames, clip.sequence_dir), features)
+        height, width = images.shape[1:3]
+        depth = np.stack([
+            d if d.shape == (height, width) else cv2.resize(d, (width, height), interpolation=cv2.INTER_LINEAR)
+            for d in prediction.depth
+        ])
+        return DepthPrediction(depth, prediction.kind, prediction.features)
 
 
 class Segmenter(Teacher):

@@ -22,6 +22,7 @@ class FileDepth(DepthTeacher):
     name = "file"
     description = "STAND-IN: precomputed depth maps (sensor depth or cached teacher output) from <sequence>/<dir>/"
     stand_in = True
+    frames_are_independent = True
     options = {
         "dir": Option(str, "depth", "folder inside each sequence holding <image stem>.npy or .png"),
         "scale": Option(float, 0.001, "multiplier applied to stored values (0.001: mm PNG -> m)"),

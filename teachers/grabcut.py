@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from teachers.base import MaskSet, Option, SegmentRequest, Segmenter
+from teachers.base import MaskSet, Option, SegmentRequest, Segmenter, place
 from teachers.seg_simple import ellipse_mask
 
 
@@ -61,5 +61,10 @@ class GrabCutSegmenter(Segmenter):
         return out, False
 
     def segment(self, request: SegmentRequest) -> MaskSet:
-        results = [self._one(request.image, request.region_of(i), request.boxes[i]) for i in range(len(request))]
-        return MaskSet([m for m, _ in results], np.array([f for _, f in results], dtype=bool))
+        masks, fallback = [], []
+        for i in range(len(request)):
+            own = request.box_region(i)  # GrabCut's rectangle is the box, whatever region is asked for
+            mask, fell_back = self._one(request.image, own, request.boxes[i])
+            masks.append(place(mask, own, request.region_of(i)))
+            fallback.append(fell_back)
+        return MaskSet(masks, np.array(fallback, dtype=bool))

@@ -20,6 +20,7 @@ class GroundPlaneDepth(DepthTeacher):
     name = "groundplane"
     description = "STAND-IN: flat-ground camera model, depth grows toward the horizon row (kind pseudo)"
     stand_in = True
+    frames_are_independent = True
     kind = DepthKind.PSEUDO
     options = {
         "horizon": Option(float, 0.4, "horizon row as a fraction of the image height"),

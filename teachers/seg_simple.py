@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from teachers.base import MaskSet, SegmentRequest, Segmenter
+from teachers.base import MaskSet, SegmentRequest, Segmenter, place
 
 
 def ellipse_mask(region: tuple[int, int, int, int], box: np.ndarray) -> np.ndarray:
@@ -27,8 +27,8 @@ class BoxSegmenter(Segmenter):
     def segment(self, request: SegmentRequest) -> MaskSet:
         masks = []
         for i in range(len(request)):
-            x0, y0, x1, y1 = request.region_of(i)
-            masks.append(np.ones((y1 - y0, x1 - x0), bool))
+            x0, y0, x1, y1 = own = request.box_region(i)
+            masks.append(place(np.ones((y1 - y0, x1 - x0), bool), own, request.region_of(i)))
         return MaskSet.empty_flags(masks)
 
 

@@ -219,6 +219,12 @@ class DeptrSettings:
 
 
 def check_teachers(depth_teacher: DepthTeacher, segmenter: Segmenter, settings: DeptrSettings) -> None:
+    """A ConfigError, before any frame is read, for teachers the profile cannot run."""
+    if type(depth_teacher).predict_trainer_clip is DepthTeacher.predict_trainer_clip and not depth_teacher.frames_are_independent:
+        raise ConfigError(
+            f"depth teacher '{depth_teacher.name}' does not support the deptr-mot profile "
+            "(it has no predict_trainer_clip: the trainer's own preprocessing of its input frames)"
+        )
     if segmenter.uses_depth:
         raise ConfigError(
             f"segmenter '{segmenter.name}' reads the frame's depth, which in the deptr-mot profile depends on the clip; "

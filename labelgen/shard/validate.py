@@ -222,9 +222,9 @@ def _check_trainer_contents(f: h5py.File) -> list[str]:
             errors.append(f"{where}/mask_area: values must lie in [0, {height * width}]")
         elif np.any((area[inst] == 0) & (depth != 0)):
             errors.append(f"{where}/targets/depth: an empty mask must give 0, as the trainer computes")
-        for sub, wanted in (("aligned", ("loss-ready", "both")), ("features", ("raw", "both"))):
-            if (fmt in wanted) != (sub in g and len(g[sub]) > 0):
-                errors.append(f"{where}: feature_format {fmt} and the presence of {sub}/ disagree")
+        for sub, allowed in (("aligned", ("loss-ready", "both")), ("features", ("raw", "both"))):
+            if sub in g and len(g[sub]) and fmt not in allowed:
+                errors.append(f"{where}: holds {sub}/ maps, which feature_format {fmt} does not write")
     return errors
 
 
