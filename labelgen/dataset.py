@@ -6,13 +6,15 @@ starting every ``stride`` (S) frames (the paper's loader: B=2/S=1, or B=4/S=2). 
 multiple of S the last few frames start no window. A sequence shorter than B gives one window
 of all its frames (``short="whole"``, the default) or none (``short="skip"``).
 
-A sample is ``{"sequence": str, "shard": str, "frames": [frame, ...]}``; each frame is a dict:
+A sample is ``{"sequence": str, "shard": str, "frames": [frame, ...]}``; with
+``target_format="labelgen"`` (the default) each frame is a dict:
 
 * ``image`` (only with ``images=True``): (3, H, W) RGB, uint8 or float32 in [0, 1]
   (``image_dtype``), resized to ``resize`` = (width, height) if given;
 * ``boxes`` (N, 4) float32 x, y, w, h in original image pixels (as in the shard, unchanged by
-  ``resize``); ``boxes_cxcywh`` (N, 4) float32 centre x, centre y, w, h divided by the image
-  width/height (what DETR-family losses use; invariant to resizing);
+  ``resize``), or in output image pixels with ``augment``; ``boxes_cxcywh`` (N, 4) float32
+  centre x, centre y, w, h divided by the (output) image width/height (what DETR-family losses
+  use; invariant to resizing);
 * ``track_ids``, ``classes`` (N,) int64 (gt MOT classes); ``visibility`` (N,) float32;
 * ``depth``, ``depth_median`` (N,) float32 in units of the shard's ``depth_kind`` (NaN = no
   valid depth); ``depth_norm`` (N,) float32 in [0, 1], 0 = near, with the sequence's constants;
@@ -21,7 +23,35 @@ A sample is ``{"sequence": str, "shard": str, "frames": [frame, ...]}``; each fr
 * ``depth_map`` (only with ``depth_maps=True``): (h, w) float32 teacher depth;
 * ``sequence``, ``frame`` (gt frame number), ``frame_index`` (row in the shard), ``image_path``
   (relative to the sequence folder), ``orig_size`` and ``size`` (2,) int64 (height, width)
-  before and after ``resize``.
+  before and after ``resize`` / ``augment``.
+
+With ``target_format="dfine"`` a frame carries what the D-FINE / DepTR-MOT trainer's
+dataloader gives per frame, plus the depth targets:
+
+* ``labels`` (N,) int64: the gt class (the authors' raw category ids), or ``label_map[class]``;
+* ``boxes`` (N, 4) float32: centre x, centre y, w, h divided by the output image width/height
+  (after ``augment``), clamped to [0, 1];
+* ``image_id`` (1,) int64: 1-based, counting every frame of every shard in the order the shards
+  were given, then frame order (the ids of ``labelgen export-coco`` over the same shard list;
+  frames that start no window still count);
+* ``area`` (N,) float32: w * h of the shard box in original image pixels (the COCO ``area``,
+  not rescaled by augmentation); ``iscrowd`` (N,) int64 zeros;
+* ``orig_size`` (2,) int64 **[width, height]** of the original image (as D-FINE; the labelgen
+  format uses [height, width]);
+* ``depth`` (N, 1) float32: the soft depth label; ``depth_valid`` (N,) bool: it is finite;
+* ``track_ids``, ``sequence``, ``frame``, ``frame_index``, ``image_path``, ``features``,
+  ``depth_map`` and ``image`` as above.
+
+``augment`` (a :mod:`labelgen.augment` transform, e.g. ``Compose([RandomCrop((0.6, 1.0)),
+Resize((960, 544)), HorizontalFlip(0.5)])``) draws one plan per window, applied to every frame
+of it: images, boxes, depth maps and feature maps move together (see :mod:`labelgen.augment`
+for the crop and resampling conventions and the output feature grid). Boxes that leave the
+crop are clipped; those with no area left are dropped, with their row of every per-instance
+key. Per-instance labels (depth, visibility, flags, ...) are never changed. Feature maps of a
+flipped image are the flipped feature maps, an approximation: a ViT's features of a mirrored
+image are not exactly mirrored features. With ``seed`` the draw of window i is a function of
+(seed, epoch, i) (:meth:`ShardWindowDataset.set_epoch`), the same in any worker; without it
+each draw is fresh.
 
 HDF5 handles are opened lazily, in the process that reads: the dataset holds only paths and a
 small per-shard index (frame numbers, image names, instance offsets, attributes), and opens a
@@ -34,14 +64,14 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
-import cv2
 import h5py
 import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from labelgen.augment import Plan, Transform, resize_image
 from labelgen.errors import ConfigError, ShardError
 from labelgen.shard.reader import ImageRoot, find_sequence_dir, image_size
 from labelgen.labels import normalise
@@ -54,6 +84,7 @@ LABEL_COLUMNS = (
 )
 SHORT_POLICIES = ("whole", "skip")
 IMAGE_DTYPES = ("uint8", "float32")
+TARGET_FORMATS = ("labelgen", "dfine")
 
 
 def window_starts(num_frames: int, window: int, stride: int, short: str = "whole") -> list[tuple[int, int]]:
@@ -86,6 +117,7 @@ class ShardIndex:
     image: tuple[str, ...]  # (F,) image paths relative to the sequence folder
     instance_start: np.ndarray  # (F,) int64
     instance_count: np.ndarray  # (F,) int64
+    classes: tuple[int, ...]  # gt classes present, sorted
     feature_names: tuple[str, ...]
     has_depth: bool
     source: str | None  # sequence folder at labelling time (``source`` attribute), if recorded
@@ -108,6 +140,7 @@ class ShardIndex:
                 image=tuple(str(s) for s in frames["image"]),
                 instance_start=frames["instance_start"],
                 instance_count=frames["instance_count"],
+                classes=tuple(int(c) for c in np.unique(shard.h5["instances/class"][()])),
                 feature_names=tuple(shard.feature_names),
                 has_depth=shard.has_depth,
                 source=attrs.get("source"),
@@ -124,7 +157,10 @@ class ShardWindowDataset(Dataset):
     ``features`` names feature maps every shard must hold. With ``images=True`` each frame's
     image is read from ``image_root/<sequence>/<image>`` (``image_root``: split folder, or a
     mapping sequence name -> sequence folder), else from the shard's ``source`` folder.
-    See the module docstring for the sample layout.
+    ``target_format`` is ``"labelgen"`` or ``"dfine"``; ``label_map`` (dfine only) maps gt class
+    -> label and must cover every class of every shard. ``augment`` is a
+    :mod:`labelgen.augment` transform drawn once per window (``seed``: see :meth:`set_epoch`);
+    it replaces ``resize`` (end it with ``Resize``). See the module docstring for the sample layout.
     """
 
     def __init__(
@@ -140,6 +176,10 @@ class ShardWindowDataset(Dataset):
         image_root: ImageRoot = None,
         resize: tuple[int, int] | None = None,
         image_dtype: str = "uint8",
+        target_format: str = "labelgen",
+        label_map: Mapping[int, int] | None = None,
+        augment: Transform | None = None,
+        seed: int | None = None,
     ) -> None:
         paths = [shards] if isinstance(shards, (str, Path)) else list(shards)
         if not paths:
@@ -150,12 +190,25 @@ class ShardWindowDataset(Dataset):
             raise ConfigError(f"resize must be (width, height) >= 1, got {resize!r}")
         if resize is not None and not images:
             raise ConfigError("resize applies to images: pass images=True with it")
+        if target_format not in TARGET_FORMATS:
+            raise ConfigError(f"unknown target_format {target_format!r}; choose from {', '.join(TARGET_FORMATS)}")
+        if label_map is not None and target_format != "dfine":
+            raise ConfigError(f"label_map applies to target_format='dfine', got target_format={target_format!r}")
+        if augment is not None and not isinstance(augment, Transform):
+            raise ConfigError(f"augment must be a labelgen.augment transform (e.g. Compose([...])), got {augment!r}")
+        if augment is not None and resize is not None:
+            raise ConfigError("pass either resize or augment: end augment with Resize((width, height)) instead")
         self.window, self.stride = window, stride
         self.features = tuple(features)
         self.depth_maps = depth_maps
         self.images = images
         self.resize = tuple(resize) if resize is not None else None
         self.image_dtype = image_dtype
+        self.target_format = target_format
+        self.label_map = None if label_map is None else {int(k): int(v) for k, v in label_map.items()}
+        self.augment = augment
+        self.seed = seed
+        self.epoch = 0
         self.shards = [ShardIndex.read(p) for p in paths]
         self.sequence_dirs: list[Path | None] = []
         for idx in self.shards:
@@ -166,6 +219,13 @@ class ShardWindowDataset(Dataset):
                 )
             if depth_maps and not idx.has_depth:
                 raise ShardError(f"{idx.path}: no depth maps (the shard was written without --save-depth)")
+            unmapped = [c for c in idx.classes if self.label_map is not None and c not in self.label_map]
+            if unmapped:
+                raise ConfigError(
+                    f"{idx.path}: class {unmapped[0]} is not in label_map (it maps {sorted(self.label_map)})"
+                )
+            if augment is not None:
+                augment.plan(idx.image_size, 0)  # a Crop that does not fit fails here, not in a worker
             seq_dir = find_sequence_dir(idx.sequence, idx.source, image_root) if images else None
             if images and seq_dir is None:
                 raise ConfigError(
@@ -173,6 +233,8 @@ class ShardWindowDataset(Dataset):
                     f"(a folder containing {idx.sequence}/, or a mapping to the sequence folder)"
                 )
             self.sequence_dirs.append(seq_dir)
+        # image_id of each shard's first frame: every frame of every shard, in the order given.
+        self.first_image_id = np.cumsum([1] + [idx.num_frames for idx in self.shards])[:-1]
         rows = [
             (s, start, length)
             for s, idx in enumerate(self.shards)
@@ -186,20 +248,36 @@ class ShardWindowDataset(Dataset):
     def __len__(self) -> int:
         return int(self._windows.shape[0])
 
+    def set_epoch(self, epoch: int) -> None:
+        """With ``seed``, window i of epoch e draws its augmentation from (seed, e, i). DataLoader
+        workers copy the dataset when an epoch's iterator starts, so call this before; workers
+        kept alive across epochs (``persistent_workers=True``) keep the epoch they started with."""
+        self.epoch = int(epoch)
+
     def window_rows(self, index: int) -> tuple[int, list[int]]:
         """(shard number, frame rows) of window ``index``."""
         shard, start, length = (int(v) for v in self._windows[index])
         return shard, list(range(start, start + length))
+
+    def plan(self, index: int) -> Plan | None:
+        """The augmentation plan of window ``index`` (None without ``augment``); the same for
+        the same (seed, epoch, index) when seeded, a fresh draw otherwise."""
+        if self.augment is None:
+            return None
+        shard, _ = self.window_rows(index)
+        rng = np.random.default_rng(None if self.seed is None else (self.seed, self.epoch, index))
+        return self.augment.plan(self.shards[shard].image_size, rng)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         if not 0 <= index < len(self):
             raise IndexError(f"window {index} out of range (dataset has {len(self)})")
         shard, rows = self.window_rows(index)
         h5 = self._file(shard)
+        plan = self.plan(index)
         return {
             "sequence": self.shards[shard].sequence,
             "shard": str(self.shards[shard].path),
-            "frames": [self._frame(shard, h5, row) for row in rows],
+            "frames": [self._frame(shard, h5, row, plan) for row in rows],
         }
 
     def _file(self, shard: int) -> h5py.File:
@@ -220,25 +298,46 @@ class ShardWindowDataset(Dataset):
             self._files[shard] = h5
         return h5
 
-    def _frame(self, shard: int, h5: h5py.File, row: int) -> dict[str, Any]:
+    def _frame(self, shard: int, h5: h5py.File, row: int, plan: Plan | None) -> dict[str, Any]:
         idx = self.shards[shard]
         start, count = int(idx.instance_start[row]), int(idx.instance_count[row])
         lab = {name: column[start:start + count] for name, column in self._label_table(shard, h5).items()}
         if count and np.any(lab["frame"] != idx.frame[row]):
             raise ShardError(f"{idx.path}: instance rows {start}..{start + count} are not all frame {idx.frame[row]}")
-        width, height = idx.image_size
-        x, y, w, h = lab["box"].T
-        cxcywh = np.stack([(x + w / 2) / width, (y + h / 2) / height, w / width, h / height], axis=1)
+        boxes, size = lab["box"], idx.image_size  # boxes in the pixels of an image of ``size``
+        if plan is not None:
+            boxes, keep = plan.boxes(boxes)
+            lab = {name: column[keep] for name, column in lab.items()}  # "box" stays in original pixels
+            size = plan.out_size
         out: dict[str, Any] = {
             "sequence": idx.sequence,
             "frame": int(idx.frame[row]),
             "frame_index": row,
             "image_path": idx.image[row],
-            "orig_size": torch.tensor([height, width]),
-            "size": torch.tensor([height, width] if self.resize is None else [self.resize[1], self.resize[0]]),
-            "boxes": torch.from_numpy(lab["box"]),
-            "boxes_cxcywh": torch.from_numpy(cxcywh.astype(np.float32)),
             "track_ids": torch.from_numpy(lab["track_id"].astype(np.int64)),
+        }
+        if self.target_format == "dfine":
+            out.update(self._dfine_targets(shard, row, lab, boxes, size))
+        else:
+            out.update(self._labelgen_targets(idx, lab, boxes, size))
+        out["features"] = {name: self._map(h5[f"features/{name}"][row], plan) for name in self.features}
+        if self.depth_maps:
+            out["depth_map"] = self._map(h5["depth"][row].astype(np.float32), plan)
+        if self.images:
+            out["image"] = self._image(shard, row, plan)
+        return out
+
+    def _labelgen_targets(
+        self, idx: ShardIndex, lab: dict[str, np.ndarray], boxes: np.ndarray, size: tuple[int, int]
+    ) -> dict[str, Any]:
+        (width, height), (out_w, out_h) = idx.image_size, size
+        if self.resize is not None:
+            out_w, out_h = self.resize
+        return {
+            "orig_size": torch.tensor([height, width]),
+            "size": torch.tensor([out_h, out_w]),
+            "boxes": torch.from_numpy(boxes),
+            "boxes_cxcywh": torch.from_numpy(_cxcywh(boxes, size)),
             "classes": torch.from_numpy(lab["class"].astype(np.int64)),
             "visibility": torch.from_numpy(lab["visibility"]),
             "depth": torch.from_numpy(lab["depth"]),
@@ -247,22 +346,41 @@ class ShardWindowDataset(Dataset):
             "depth_hist": torch.from_numpy(lab["depth_hist"]),
             "mask_pixels": torch.from_numpy(lab["mask_pixels"]),
             "flags": torch.from_numpy(lab["flags"]),
-            "features": {name: torch.from_numpy(h5[f"features/{name}"][row]) for name in self.features},
         }
-        if self.depth_maps:
-            out["depth_map"] = torch.from_numpy(h5["depth"][row].astype(np.float32))
-        if self.images:
-            out["image"] = self._image(shard, row)
-        return out
 
-    def _image(self, shard: int, row: int) -> torch.Tensor:
+    def _dfine_targets(
+        self, shard: int, row: int, lab: dict[str, np.ndarray], boxes: np.ndarray, size: tuple[int, int]
+    ) -> dict[str, Any]:
+        width, height = self.shards[shard].image_size
+        classes = lab["class"].astype(np.int64)
+        if self.label_map is not None:  # covers every class: checked in __init__
+            classes = np.asarray([self.label_map[int(c)] for c in classes], np.int64)
+        depth = lab["depth"].astype(np.float32)
+        return {
+            "labels": torch.from_numpy(classes),
+            "boxes": torch.from_numpy(np.clip(_cxcywh(boxes, size), 0.0, 1.0)),
+            "image_id": torch.tensor([int(self.first_image_id[shard]) + row], dtype=torch.int64),
+            "area": torch.from_numpy((lab["box"][:, 2] * lab["box"][:, 3]).astype(np.float32)),
+            "iscrowd": torch.zeros(len(classes), dtype=torch.int64),
+            "orig_size": torch.tensor([width, height], dtype=torch.int64),
+            "depth": torch.from_numpy(depth[:, None]),
+            "depth_valid": torch.from_numpy(np.isfinite(depth)),
+        }
+
+    @staticmethod
+    def _map(values: np.ndarray, plan: Plan | None) -> torch.Tensor:
+        tensor = torch.from_numpy(values)
+        return tensor if plan is None else plan.resample(tensor)
+
+    def _image(self, shard: int, row: int, plan: Plan | None) -> torch.Tensor:
         seq_dir = self.sequence_dirs[shard]
         assert seq_dir is not None  # checked in __init__
         image = load_rgb(seq_dir / self.shards[shard].image[row], self.shards[shard].image_size)
-        if self.resize is not None and (image.shape[1], image.shape[0]) != self.resize:
-            shrink = self.resize[0] < image.shape[1]
-            image = cv2.resize(image, self.resize, interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+        if self.resize is not None:
+            image = resize_image(image, self.resize)
         tensor = torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))
+        if plan is not None:
+            tensor = plan.image(tensor)
         return tensor.float().div_(255.0) if self.image_dtype == "float32" else tensor
 
     def _label_table(self, shard: int, h5: h5py.File) -> dict[str, np.ndarray]:
@@ -289,6 +407,13 @@ class ShardWindowDataset(Dataset):
         state["_labels"] = {}
         state["_pid"] = None
         return state
+
+
+def _cxcywh(boxes: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """(N, 4) x, y, w, h pixels -> (N, 4) float32 centre x, centre y, w, h over ``size`` = (width, height)."""
+    width, height = size
+    x, y, w, h = boxes.T
+    return np.stack([(x + w / 2) / width, (y + h / 2) / height, w / width, h / height], axis=1).astype(np.float32)
 
 
 def _pack(tensors: list[torch.Tensor]) -> list[torch.Tensor]:

@@ -1,4 +1,4 @@
-"""HDF5 shards: writer, reader (``open_shard``) and validator, following schemas/shard_v1.json."""
+"""HDF5 shards: writer, reader (``open_shard``) and validator, following schemas/shard_v2.json (and v1)."""
 
 from labelgen.shard.reader import Shard, Table, open_shard
 from labelgen.shard.validate import validate_shard

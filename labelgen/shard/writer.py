@@ -131,7 +131,7 @@ class TrainerInputWriter:
 
 
 class ShardWriter:
-    """Streams the frames of one sequence into ``path`` (see schemas/shard_v1.md).
+    """Streams the frames of one sequence into ``path`` (see schemas/shard_v2.md).
 
     Call :meth:`add_frame` once per frame in order, then :meth:`finish`; use as a context
     manager so that an exception removes the partial file.
