@@ -116,7 +116,7 @@ def compute_labels(
     crops = [depth[y0:y1, x0:x1] for x0, y0, x1, y1 in regions.tolist()]
     own = [m & valid_depth(c, kind) for m, c in zip(masks.masks, crops)]
     if not keep_overlaps and n > 1:
-        medians = np.array([_median(np.sort(c[m])) if m.any() else np.nan for m, c in zip(own, crops)])
+        medians = np.array([median_of_sorted(np.sort(c[m])) if m.any() else np.nan for m, c in zip(own, crops)])
         nearness = medians if kind.nearer_is_larger else -medians
         own = resolve_overlaps(own, regions, nearness, depth.shape)
     out_depth = np.zeros(n, np.float32)
@@ -131,7 +131,7 @@ def compute_labels(
         out_pixels[i] = values.size
         if values.size:
             out_depth[i] = values.mean(dtype=np.float64)
-            out_median[i] = _median(values)
+            out_median[i] = median_of_sorted(values)
         else:
             flags[i] |= FLAG_EMPTY_MASK
             values = np.sort(crops[i][valid_depth(crops[i], kind)])
@@ -139,12 +139,12 @@ def compute_labels(
                 out_depth[i] = out_median[i] = np.nan
                 out_q[i] = np.nan
                 continue
-            out_depth[i] = out_median[i] = _median(values)
-        out_q[i] = _quantiles(values)
+            out_depth[i] = out_median[i] = median_of_sorted(values)
+        out_q[i] = quantiles_of_sorted(values)
     return InstanceLabels(out_depth, out_median, out_pixels, out_q, flags)
 
 
-def _median(ascending: np.ndarray) -> float:
+def median_of_sorted(ascending: np.ndarray) -> float:
     """np.median of a sorted 1-D array (mean of the two middle values when the size is even)."""
     n = ascending.size
     return float(ascending[n // 2]) if n % 2 else float((ascending[n // 2 - 1] + np.float64(ascending[n // 2])) / 2)
@@ -153,7 +153,7 @@ def _median(ascending: np.ndarray) -> float:
 _PROBS = np.linspace(0.0, 1.0, QUANTILES)
 
 
-def _quantiles(ascending: np.ndarray) -> np.ndarray:
+def quantiles_of_sorted(ascending: np.ndarray) -> np.ndarray:
     """np.quantile(values, linspace(0, 1, QUANTILES)) (linear method) of a sorted 1-D array."""
     position = _PROBS * (ascending.size - 1)
     low = np.floor(position).astype(np.int64)

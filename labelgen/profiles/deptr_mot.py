@@ -28,21 +28,29 @@ input (= the mean of the frame's clip targets), with median and histogram over t
 from __future__ import annotations
 
 import re
-import time
 from contextlib import closing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from labelgen import __version__
 from labelgen.alignment import DEPTR_ALIGNMENT, loss_ready_for_input
-from labelgen.clips import TrainingClip, last_clip_of_row, plan_training_clips
+from labelgen.clips import last_clip_of_row, plan_training_clips
 from labelgen.errors import ConfigError, LabelgenError
-from labelgen.labels import FLAG_CLIPPED, FLAG_EMPTY_MASK, FLAG_SEGMENTER_FALLBACK, QUANTILES, InstanceLabels, _median, _quantiles, norm_constants, norm_sample
+from labelgen.labels import (
+    FLAG_CLIPPED,
+    FLAG_EMPTY_MASK,
+    FLAG_SEGMENTER_FALLBACK,
+    QUANTILES,
+    InstanceLabels,
+    median_of_sorted,
+    norm_constants,
+    norm_sample,
+    quantiles_of_sorted,
+)
 from labelgen.mot import Sequence as MotSequence
 from labelgen.shard.writer import ShardWriter
 from labelgen.windows import FrameCache
@@ -169,8 +177,8 @@ class FrameMasks:
                 flags[i] |= FLAG_EMPTY_MASK
                 continue
             values = np.sort(depth[window][crop])
-            median[i] = _median(values)
-            quantiles[i] = _quantiles(values)
+            median[i] = median_of_sorted(values)
+            quantiles[i] = quantiles_of_sorted(values)
         return InstanceLabels(self.targets(depth), median, self.area.copy(), quantiles, flags)
 
 
@@ -297,7 +305,7 @@ def label_sequence(
                     state = states[k].get(row)
                     if state is None:
                         state = states[k][row] = _RowState(
-                            _segment(segmenter, seq, row, batch[slot], inp, starts, counts)
+                            _segment(segmenter, seq, row, batch[slot], inp)
                         )
                         for name in settings.features:
                             fmap = prediction.features[name]
@@ -344,10 +352,7 @@ def label_sequence(
     return instances, flagged
 
 
-def _segment(
-    segmenter: Segmenter, seq: MotSequence, row: int, frame01: np.ndarray, inp: TrainerInput,
-    starts: np.ndarray, counts: np.ndarray,
-) -> FrameMasks:
+def _segment(segmenter: Segmenter, seq: MotSequence, row: int, frame01: np.ndarray, inp: TrainerInput) -> FrameMasks:
     """Full-frame masks at the trainer input for every box of frame ``row``, prompted as the trainer does."""
     frame = seq.frame_at(row)
     boxes = frame.boxes

@@ -142,9 +142,9 @@ def test_labels_record_checks_shapes():
 
 @pytest.mark.parametrize("size", [1, 2, 3, 64, 1001])
 def test_sorted_statistics_equal_numpy(size):
-    from labelgen.labels import _median, _quantiles
+    from labelgen.labels import median_of_sorted, quantiles_of_sorted
 
     values = np.random.default_rng(size).normal(5, 2, size).astype(np.float32)
     ascending = np.sort(values)
-    assert _median(ascending) == pytest.approx(float(np.median(values)), rel=1e-6)
-    np.testing.assert_allclose(_quantiles(ascending), np.quantile(values, np.linspace(0, 1, QUANTILES)), rtol=1e-6)
+    assert median_of_sorted(ascending) == pytest.approx(float(np.median(values)), rel=1e-6)
+    np.testing.assert_allclose(quantiles_of_sorted(ascending), np.quantile(values, np.linspace(0, 1, QUANTILES)), rtol=1e-6)
