@@ -210,12 +210,20 @@ def norm_sample(depth: np.ndarray, kind: DepthKind, grid: int = 64) -> np.ndarra
 
 
 def norm_constants(samples: list[np.ndarray]) -> tuple[float, float]:
-    """Robust (low, high) = percentiles NORM_PERCENTILES of the pooled samples (NaN if none)."""
+    """Robust (low, high) = percentiles NORM_PERCENTILES of the pooled samples (NaN if none).
+
+    A (nearly) constant depth would give high == low and no normalisation at all; the range is
+    then widened symmetrically (by 1e-3 of the value, at least 1e-6), so a constant depth maps to
+    0.5 and its histograms to the middle bins instead of NaN and empty histograms.
+    """
     pooled = np.concatenate(samples) if samples else np.zeros(0, np.float32)
     if pooled.size == 0:
         return float("nan"), float("nan")
-    low, high = np.percentile(pooled, NORM_PERCENTILES)
-    return float(low), float(high)
+    low, high = (float(v) for v in np.percentile(pooled, NORM_PERCENTILES))
+    if not high > low:
+        pad = max(1e-6, 1e-3 * abs(low))
+        low, high = low - pad, high + pad
+    return low, high
 
 
 def normalise(depth: np.ndarray, low: float, high: float, kind: DepthKind) -> np.ndarray:

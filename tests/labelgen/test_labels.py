@@ -148,3 +148,14 @@ def test_sorted_statistics_equal_numpy(size):
     ascending = np.sort(values)
     assert median_of_sorted(ascending) == pytest.approx(float(np.median(values)), rel=1e-6)
     np.testing.assert_allclose(quantiles_of_sorted(ascending), np.quantile(values, np.linspace(0, 1, QUANTILES)), rtol=1e-6)
+
+
+def test_constant_depth_normalises_to_the_middle() -> None:
+    """A constant depth (one wall, a flat stand-in) gives a usable range, not NaN for every instance."""
+    from labelgen.labels import histograms, norm_constants, normalise
+
+    low, high = norm_constants([np.full(100, 7.0, np.float32)])
+    assert low < 7.0 < high and high - low == pytest.approx(2 * 7e-3)
+    assert normalise(np.array([7.0], np.float32), low, high, DepthKind.METRIC)[0] == pytest.approx(0.5)
+    hist = histograms(np.full((1, QUANTILES), 7.0, np.float32), low, high, DepthKind.METRIC)
+    assert hist.sum() == pytest.approx(1.0) and hist[0, 4:6].sum() == pytest.approx(1.0)
