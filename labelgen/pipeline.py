@@ -9,6 +9,8 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
+import tempfile
 import time
 from contextlib import closing
 from dataclasses import asdict, dataclass, field
@@ -19,7 +21,9 @@ import h5py
 import numpy as np
 
 from labelgen import __version__
+from labelgen import fingerprint as fp
 from labelgen.errors import ConfigError, LabelgenError
+from labelgen.lock import ShardLock, ShardLocked, describe_holder, is_locked, lock_path
 from labelgen.labels import FLAG_EMPTY_MASK, FLAG_SEGMENTER_FALLBACK, compute_labels, norm_constants, norm_sample, resize_depth
 from labelgen.mot import BoxFilter, Sequence, discover
 from labelgen.profiles import PROFILES
@@ -127,6 +131,9 @@ class SequenceResult:
     instances: int = 0
     flagged: int = 0  # empty-mask or segmenter-fallback instances
     seconds: float = 0.0
+    # Why a shard already on disk was redone: "config" (written with another configuration),
+    # "inputs" (its inputs changed), "invalid" (unreadable, incomplete, another schema); "" if none.
+    replaced: str = ""
 
 
 @dataclass
@@ -148,21 +155,133 @@ class RunSummary:
     def frames(self) -> int:
         return sum(r.frames for r in self.results)
 
+    def replaced(self, why: str) -> int:
+        """Shards written by this run over one on disk, for the reason ``why`` (see SequenceResult)."""
+        return sum(r.status == "done" and r.replaced == why for r in self.results)
+
 
 def dataset_label(seq: Sequence) -> str:
     root = seq.path.parent.parent if seq.split else seq.path.parent
     return f"{root.name}/{seq.split}" if seq.split else root.name
 
 
-def shard_is_current(path: Path, config_hash: str) -> bool:
-    """A complete shard under ``path`` written with the same configuration."""
-    if not path.is_file():
-        return False
+@dataclass(frozen=True)
+class ShardState:
+    """What a rerun finds under a shard's final name.
+
+    ``current``: complete, valid, same configuration and same inputs (skip it). Otherwise
+    ``reason`` says why it is (re)done, and ``replaced`` is the SequenceResult.replaced kind
+    ("" when there is no shard yet).
+    """
+
+    current: bool
+    reason: str = ""
+    replaced: str = ""
+
+
+def _attr_text(value: object) -> str | None:
+    if isinstance(value, bytes):
+        return value.decode("utf-8", "replace")
+    return value if isinstance(value, str) else None
+
+
+def shard_state(
+    path: Path, config_hash: str, fingerprint: dict | None = None, verify_images: bool = False
+) -> ShardState:
+    """Is the shard under ``path`` current for ``config_hash`` and the input ``fingerprint``
+    (:func:`labelgen.fingerprint.sequence_fingerprint`; None: compare the configuration only)?
+
+    A shard is current only when it opens, has this labelgen's schema version, was written with
+    the same configuration, records an input fingerprint equal to ``fingerprint`` and follows
+    its schema (``labelgen validate``); the reason otherwise is a phrase such as
+    "gt/gt.txt changed".
+    """
+    path = Path(path)
+    if not path.exists():
+        return ShardState(False)
     try:
-        with h5py.File(path, "r") as f:
-            return f.attrs.get("config_hash") == config_hash and "instances" in f
-    except OSError:
-        return False
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        return ShardState(False, f"{path.name} is not a readable shard ({exc})", "invalid")
+    with f:
+        version = f.attrs.get("schema_version")
+        if version is None or "instances" not in f:
+            return ShardState(False, f"{path.name} is not a complete labelgen shard", "invalid")
+        if int(version) != CURRENT_VERSION:
+            return ShardState(
+                False, f"{path.name} has schema version {int(version)}, this labelgen writes {CURRENT_VERSION}", "invalid"
+            )
+        if _attr_text(f.attrs.get("config_hash")) != config_hash:
+            return ShardState(False, f"{path.name} was written with another configuration (config_hash differs)", "config")
+        recorded = f.attrs.get(fp.ATTRIBUTE)
+    if fingerprint is not None:
+        if recorded is None:
+            return ShardState(False, f"{path.name} records no input fingerprint (written by an older labelgen)", "invalid")
+        old = fp.decode(recorded)
+        if old is None:
+            return ShardState(False, f"{path.name}: its input fingerprint is unreadable", "invalid")
+        changes = fp.differences(old, fingerprint, verify_images)
+        if changes:
+            return ShardState(False, "; ".join(changes), "inputs")
+    from labelgen.shard.validate import validate_shard
+
+    errors = validate_shard(path)
+    if errors:
+        more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+        return ShardState(False, f"{path.name} does not follow its schema: {errors[0]}{more}", "invalid")
+    return ShardState(True, "shard is up to date (same configuration and inputs; --force redoes it)")
+
+
+def shard_is_current(path: Path, config_hash: str, fingerprint: dict | None = None) -> bool:
+    """A complete, valid shard under ``path`` written with the same configuration (and, given a
+    ``fingerprint``, from the same inputs)."""
+    return shard_state(path, config_hash, fingerprint).current
+
+
+def check_out_dir(out_dir: Path) -> None:
+    """Create ``out_dir`` if needed and make sure files can be written in it, before any teacher
+    loads: a file, or a folder that cannot be created or written, is one ConfigError naming it."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError(f"--out {out_dir}: exists and is not a folder")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out {out_dir}: cannot create the output folder: {exc.strerror or exc}") from None
+    try:
+        fd, probe = tempfile.mkstemp(dir=out_dir, prefix=".labelgen-write-test-")
+    except OSError as exc:
+        raise ConfigError(f"--out {out_dir}: cannot write in the output folder: {exc.strerror or exc}") from None
+    os.close(fd)
+    Path(probe).unlink(missing_ok=True)
+
+
+def shard_name(seq: Sequence) -> str:
+    """The shard file name of a sequence: ``<name>.h5`` (its seqinfo.ini name)."""
+    return f"{seq.name}.h5"
+
+
+def check_collisions(seqs: list[Sequence], out_dir: Path) -> None:
+    """Two sequences that would write the same ``OUT/<name>.h5`` are a ConfigError naming both
+    folders, raised before anything runs.
+
+    Shards stay ``OUT/<name>.h5`` whatever the root holds (rather than ``OUT/<split>/<name>.h5``
+    for roots with several splits): a shard's path then never depends on which other folders
+    the root happens to contain (adding a ``val/`` beside ``train/`` would otherwise move every
+    shard and orphan the ones on disk), the single-split layout the README, the Makefile, the
+    tests and every consumer use is the only layout, and the rare root that holds one name in
+    two splits (half-train / half-val MOT17) is labelled one split per ``--out``, which the
+    error says.
+    """
+    seen: dict[str, Sequence] = {}
+    for seq in seqs:
+        name = shard_name(seq)
+        other = seen.setdefault(name, seq)
+        if other is not seq:
+            raise ConfigError(
+                f"sequences {other.path} and {seq.path} would both write {Path(out_dir) / name}; "
+                "label each split into its own --out (e.g. labelgen run ROOT/train --out OUT/train)"
+            )
 
 
 def check_window(teacher: DepthTeacher, window: int, stride: int) -> tuple[int, int, str]:
@@ -182,8 +301,20 @@ def check_window(teacher: DepthTeacher, window: int, stride: int) -> tuple[int, 
     return window, stride, "cover"
 
 
-def _common_attrs(seq: Sequence, depth_teacher: DepthTeacher, segmenter: Segmenter, config_hash: str) -> dict:
+def _teacher_fingerprint(
+    seq: Sequence, depth_teacher: DepthTeacher, segmenter: Segmenter, cache: fp.HashCache | None = None, verify: bool = False
+) -> dict:
+    """The input fingerprint of ``seq`` for teachers already built (their options as configured)."""
+    teachers = {"depth": (type(depth_teacher), depth_teacher.config), "segmenter": (type(segmenter), segmenter.config)}
+    return fp.sequence_fingerprint(seq, teachers, cache, verify)
+
+
+def _common_attrs(
+    seq: Sequence, depth_teacher: DepthTeacher, segmenter: Segmenter, config_hash: str, input_fingerprint: str | None = None
+) -> dict:
     """The root attributes every profile records."""
+    if input_fingerprint is None:
+        input_fingerprint = fp.encode(_teacher_fingerprint(seq, depth_teacher, segmenter))
     return {
         "sequence": seq.name,
         "source": str(seq.path.resolve()),
@@ -192,6 +323,7 @@ def _common_attrs(seq: Sequence, depth_teacher: DepthTeacher, segmenter: Segment
         "teachers": {"depth": depth_teacher.provenance(), "segmenter": segmenter.provenance()},
         "labelgen_version": __version__,
         "config_hash": config_hash,
+        fp.ATTRIBUTE: input_fingerprint,
     }
 
 
@@ -204,17 +336,22 @@ def label_sequence(
     config_hash: str = "",
     on_frame: Callable[[], None] | None = None,
     decode_workers: int = 2,
+    input_fingerprint: str | None = None,
 ) -> SequenceResult:
     """Label every frame of ``seq`` and write the shard ``out_path`` (temp file, then rename).
 
     ``decode_workers`` threads decode the next window's images while the teacher runs on the
-    current one (0: decode in this thread, when needed).
+    current one (0: decode in this thread, when needed). ``input_fingerprint`` is the recorded
+    :mod:`labelgen.fingerprint` text (computed from ``seq`` and the teachers when None). It takes
+    no lock: :func:`run_dataset` holds the shard's lock around it.
     """
     started = time.perf_counter()
+    if input_fingerprint is None:
+        input_fingerprint = fp.encode(_teacher_fingerprint(seq, depth_teacher, segmenter))
     if config.profile == PROFILE:
         instances, flagged = deptr_mot.label_sequence(
             seq, depth_teacher, segmenter, config.deptr_settings(), out_path,
-            _common_attrs(seq, depth_teacher, segmenter, config_hash),
+            _common_attrs(seq, depth_teacher, segmenter, config_hash, input_fingerprint),
             (config.depth_compression, config.feature_compression, config.feature_dtype), on_frame, decode_workers,
         )
         return SequenceResult(
@@ -289,7 +426,7 @@ def label_sequence(
                 if on_frame is not None:
                     on_frame()
         writer.finish(
-            _common_attrs(seq, depth_teacher, segmenter, config_hash) | {
+            _common_attrs(seq, depth_teacher, segmenter, config_hash, input_fingerprint) | {
                 "window": window,
                 "stride": stride,
                 "window_scale": np.asarray(stitcher.scales, np.float64),
@@ -317,12 +454,23 @@ def run_dataset(
     progress: bool = True,
     keep_going: bool = True,
     decode_workers: int = 2,
+    verify_images: bool = False,
+    wait_for_locks: bool = False,
 ) -> RunSummary:
     """Label every sequence under ``root`` into ``out_dir/<sequence>.h5``.
 
-    Sequences without gt are skipped with a message; a complete shard with the same
-    ``config_hash`` is skipped unless ``force``. With ``keep_going`` a failing sequence is
-    reported and the others still run.
+    Sequences without gt are skipped with a message. A shard on disk is skipped when it is
+    complete and valid, was written with the same ``config_hash`` and records the same input
+    fingerprint (:mod:`labelgen.fingerprint`: gt.txt, seqinfo.ini, the image list, the teachers'
+    checkpoints and files, the source folder; ``verify_images`` also hashes the image contents);
+    otherwise it is redone and the log says why ("MOT17-02: gt/gt.txt changed; redoing").
+    ``force`` redoes every shard. Two sequences that would write the same shard, and an
+    ``out_dir`` that is a file or cannot be written, are ConfigErrors before any teacher loads.
+
+    Each shard is decided and written under its lock (:mod:`labelgen.lock`): a shard another
+    process is writing is skipped with a message naming that process, or with
+    ``wait_for_locks`` waited for (and then skipped if that run left it current). With
+    ``keep_going`` a failing sequence is reported and the others still run.
     """
     from tqdm.auto import tqdm
 
@@ -339,28 +487,54 @@ def run_dataset(
                 raise
             log.error("%s", exc)
             summary.results.append(SequenceResult(path.name, "failed", str(exc)))
-    todo: list[Sequence] = []
+    check_collisions([s for s in seqs if s.has_gt], out_dir)
+    check_out_dir(out_dir)
+    teachers = {
+        "depth": registry.resolve(registry.DEPTH, config.depth),
+        "segmenter": registry.resolve(registry.SEGMENTER, config.segmenter),
+    }
+    cache = fp.HashCache(out_dir / fp.CACHE_NAME)
+    todo: list[tuple[Sequence, dict, ShardState]] = []
     for seq in seqs:
         for problem in seq.problems:
             log.warning("%s", problem)
-        target = out_dir / f"{seq.name}.h5"
+        target = out_dir / shard_name(seq)
         if not seq.has_gt:
             summary.results.append(SequenceResult(seq.name, "skipped", "no gt/gt.txt (test split?): labels need boxes"))
-        elif seq.rows_kept == 0:
+            continue
+        if seq.rows_kept == 0:
             summary.results.append(SequenceResult(seq.name, "skipped", "no gt boxes left after filtering"))
-        elif config.profile == PROFILE and not plan_training_clips(seq.num_frames, config.clip_length, config.clip_interval):
+            continue
+        if config.profile == PROFILE and not plan_training_clips(seq.num_frames, config.clip_length, config.clip_interval):
             summary.results.append(SequenceResult(
                 seq.name, "skipped",
                 f"{seq.num_frames} frames hold no clip of {config.clip_length} frames {config.clip_interval} apart "
                 "(the trainer samples none either)",
             ))
-        elif not force and shard_is_current(target, config_hash):
-            summary.results.append(SequenceResult(seq.name, "skipped", "shard is up to date (same config_hash; --force redoes it)", target))
-        else:
-            todo.append(seq)
+            continue
+        try:
+            fingerprint = fp.sequence_fingerprint(seq, teachers, cache, verify_images)
+        except OSError as exc:  # e.g. an image deleted or unreadable since the folder was listed
+            if not keep_going:
+                raise
+            reason = f"cannot fingerprint the inputs: {exc}"
+            log.error("failed %s: %s", seq.name, reason)
+            summary.results.append(SequenceResult(seq.name, "failed", reason))
+            continue
+        state = shard_state(target, config_hash, fingerprint, verify_images)
+        if state.current and not force:
+            summary.results.append(SequenceResult(seq.name, "skipped", state.reason, target))
+            continue
+        if not wait_for_locks and is_locked(target):
+            summary.results.append(_locked(seq, target))
+            continue
+        todo.append((seq, fingerprint, state))
+    cache.save()
     for result in summary.results:
         if result.status == "skipped":
             log.info("skip %s: %s", result.name, result.reason)
+    for seq, _, state in todo:
+        _log_redo(seq, state)
     if not todo:
         return summary
     if device.startswith("cuda"):
@@ -370,15 +544,44 @@ def run_dataset(
             raise ConfigError(f"--device {device}: this torch ({torch.__version__}) sees no CUDA GPU")
     depth_teacher = registry.build_depth(config.depth, device)
     segmenter = registry.build_segmenter(config.segmenter, device)
-    total = sum(s.num_frames for s in todo)
+    warning = registry.stand_in_warning(depth_teacher, segmenter, [seq for seq, _, _ in todo])
+    if warning is not None:
+        log.warning("%s", warning)
+    total = sum(s.num_frames for s, _, _ in todo)
     with tqdm(total=total, unit="frame", disable=not progress, dynamic_ncols=True) as bar:
-        for seq in todo:
+        for seq, fingerprint, first in todo:
             bar.set_description(seq.name)
+            target = out_dir / shard_name(seq)
+            lock = ShardLock(
+                target, wait=wait_for_locks,
+                on_wait=lambda holder, name=seq.name: log.info("%s: waiting for the shard's lock, held by %s", name, holder),
+            )
             try:
+                lock.acquire()
+            except ShardLocked as exc:
+                result = _locked(seq, target, exc.holder)
+                log.info("skip %s: %s", result.name, result.reason)
+                summary.results.append(result)
+                bar.update(seq.num_frames)
+                continue
+            try:
+                # Decided again under the lock: another run may have written it meanwhile.
+                state = shard_state(target, config_hash, fingerprint, verify_images)
+                if state.current and not force:
+                    result = SequenceResult(seq.name, "skipped", state.reason + " (written by another run meanwhile)", target)
+                    log.info("skip %s: %s", result.name, result.reason)
+                    summary.results.append(result)
+                    bar.update(seq.num_frames)
+                    continue
+                if state != first:
+                    _log_redo(seq, state)
+                if state.current:  # and --force
+                    state = ShardState(False, "up to date, redone as asked (--force)")
                 result = label_sequence(
-                    seq, depth_teacher, segmenter, config, out_dir / f"{seq.name}.h5", config_hash, bar.update,
-                    decode_workers,
+                    seq, depth_teacher, segmenter, config, target, config_hash, bar.update,
+                    decode_workers, fp.encode(fingerprint),
                 )
+                result.replaced, result.reason = state.replaced, state.reason
                 log.info(
                     "done %s: %d frames, %d instances (%d flagged) in %.1fs",
                     seq.name, result.frames, result.instances, result.flagged, result.seconds,
@@ -390,8 +593,26 @@ def run_dataset(
                     raise
                 log.error("failed %s: %s", seq.name, exc)
                 result = SequenceResult(seq.name, "failed", str(exc))
+            finally:
+                lock.release()
             summary.results.append(result)
     return summary
+
+
+def _log_redo(seq: Sequence, state: ShardState) -> None:
+    if state.current:
+        log.info("%s: up to date, redone as asked (--force)", seq.name)
+    elif state.reason:
+        log.info("%s: %s; %s", seq.name, state.reason, "replacing it" if state.replaced == "config" else "redoing")
+
+
+def _locked(seq: Sequence, target: Path, holder: str | None = None) -> SequenceResult:
+    holder = holder or describe_holder(lock_path(target))
+    return SequenceResult(
+        seq.name, "skipped",
+        f"{target.name} is locked by {holder}: another labelgen run is writing it (--wait waits for it)",
+        target,
+    )
 
 
 def summary_dict(summary: RunSummary) -> dict:

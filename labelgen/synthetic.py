@@ -149,6 +149,8 @@ def make_demo_sequence(
         "[Sequence]\n"
         f"name={name}\nimDir=img1\nframeRate=10\nseqLength={num_frames}\n"
         f"imWidth={width}\nimHeight={height}\nimExt=.jpg\n"
+        # marks labelgen's own synthetic data: stand-in teachers are the point here (no warning)
+        "\n[labelgen]\nsynthetic = true\n"
     )
     return seq_dir
 

@@ -81,6 +81,7 @@ def write_shard(
             "teachers": {"depth": {"name": "test", "stand_in": True, "options": {}}},
             "labelgen_version": "0.1.0",
             "config_hash": "test",
+            "input_fingerprint": "{\"version\": 1}",
             "source": str(source if source is not None else path.parent / "moved" / sequence),
         }
         return writer.finish(attrs, kind, (5.0, 35.0))

@@ -30,7 +30,8 @@ def test_exact_depth_and_exact_masks_reproduce_the_truth(demo_root, tmp_path):
             assert depth == pytest.approx(truth[(int(frame), int(track))], abs=2e-4)  # mm PNG rounding only
         assert shard.depth_kind.value == "metric"
         assert shard.attrs["teachers"]["depth"] == {
-            "name": "file", "stand_in": True, "options": {"dir": "depth", "scale": 0.001, "kind": "metric"},
+            "name": "file", "stand_in": True, "options": {"dir": "depth", "scale": None, "kind": "metric"},
+            "scale_applied": {"uint16": 0.001},
         }
 
 
