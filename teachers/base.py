@@ -14,7 +14,7 @@ import hashlib
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import Any, ClassVar, Mapping, Sequence
+from typing import Any, Callable, ClassVar, Mapping, Sequence
 
 import numpy as np
 
@@ -38,37 +38,155 @@ class DepthKind(str, Enum):
         return self is DepthKind.RELATIVE_DISPARITY
 
 
+_TRUE = ("1", "true", "yes", "on")
+_FALSE = ("0", "false", "no", "off")
+
+
+def _number_text(value: float) -> str:
+    return str(int(value)) if float(value).is_integer() else repr(float(value))
+
+
 @dataclass(frozen=True)
 class Option:
-    """One ``key=value`` option of a teacher spec."""
+    """One ``key=value`` option of a teacher spec, with what a valid value is.
+
+    ``type`` is str, int, float, bool or Path. ``default`` is used when the option is not given;
+    ``None`` as a default means "not set" (the adapter decides, e.g. ``file`` depth's ``scale``)
+    unless ``required`` is set, in which case construction refuses a teacher without it.
+    Numbers are checked against ``min``/``max`` (inclusive unless ``min_exclusive``/
+    ``max_exclusive``), strings against ``choices``; ``check`` is any further predicate on the
+    typed value, ``check_text`` what it demands (completing "must be ..."). Every refused value
+    is a ConfigError ``teacher 'NAME': option KEY=VALUE must be ...``.
+    """
 
     type: type  # str, int, float, bool or Path
     default: Any
     help: str
     choices: tuple[str, ...] | None = None
+    min: float | None = None
+    max: float | None = None
+    min_exclusive: bool = False
+    max_exclusive: bool = False
+    check: Callable[[Any], bool] | None = None
+    check_text: str = ""
+    required: bool = False
 
-    def parse(self, key: str, raw: str, owner: str) -> Any:
+    @property
+    def placeholder(self) -> str:
+        """How a value is named in messages: PATH, INT, FLOAT, BOOL, STR."""
+        return "PATH" if self.type is Path else self.type.__name__.upper()
+
+    def constraint(self) -> str:
+        """What a valid value is, completing "must be ...", or "" when any value of the type is."""
+        parts = []
+        if self.choices is not None:
+            parts.append(f"one of {', '.join(self.choices)}")
+        if self.min is not None and self.max is not None:
+            left, right = "(" if self.min_exclusive else "[", ")" if self.max_exclusive else "]"
+            parts.append(f"in {left}{_number_text(self.min)}, {_number_text(self.max)}{right}")
+        elif self.min is not None:
+            parts.append(f"{'>' if self.min_exclusive else '>='} {_number_text(self.min)}")
+        elif self.max is not None:
+            parts.append(f"{'<' if self.max_exclusive else '<='} {_number_text(self.max)}")
+        if self.check is not None and self.check_text:
+            parts.append(self.check_text)
+        return " and ".join(parts)
+
+    def _refuse(self, key: str, shown: str, owner: str, must: str) -> Exception:
         from labelgen.errors import ConfigError
 
-        try:
-            if self.type is bool:
-                low = raw.strip().lower()
-                if low not in ("1", "0", "true", "false", "yes", "no", "on", "off"):
-                    raise ValueError(raw)
-                value: Any = low in ("1", "true", "yes", "on")
-            elif self.type is Path:
-                value = Path(raw).expanduser()
+        return ConfigError(f"teacher '{owner}': option {key}={shown} must be {must}")
+
+    def parse(self, key: str, raw: str, owner: str) -> Any:
+        """A spec's raw string -> the typed, checked value."""
+        return self.coerce(key, raw, owner)
+
+    def coerce(self, key: str, value: Any, owner: str) -> Any:
+        """A given value (a spec's string, or a Python value passed to the constructor) -> the
+        typed value, checked against the declared range/choices/predicate."""
+        import numbers
+        import os
+
+        raw_string = isinstance(value, str)
+        shown = repr(value)
+        if value is None:
+            if self.default is None:  # "not set" (a required option is checked by Teacher.check_options)
+                return None
+            raise self._refuse(key, "None", owner, self._type_text())
+        if self.type is bool:
+            if isinstance(value, (bool, np.bool_)):
+                typed: Any = bool(value)
+            elif raw_string and value.strip().lower() in _TRUE + _FALSE:
+                typed = value.strip().lower() in _TRUE
             else:
-                value = self.type(raw)
-        except ValueError:
-            raise ConfigError(
-                f"teacher '{owner}': option {key}={raw!r} is not a valid {self.type.__name__}"
-            ) from None
+                raise self._refuse(key, shown, owner, self._type_text())
+        elif self.type is int:
+            typed = None
+            if raw_string:
+                try:
+                    typed = int(value.strip())
+                except ValueError:
+                    pass
+            elif isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_)):
+                typed = int(value)
+            elif isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)) and float(value).is_integer():
+                typed = int(value)
+            if typed is None:
+                raise self._refuse(key, shown, owner, self._type_text())
+            shown = value.strip() if raw_string else str(value)
+        elif self.type is float:
+            typed = None
+            if raw_string:
+                try:
+                    typed = float(value.strip())
+                except ValueError:
+                    pass
+            elif isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)):
+                typed = float(value)
+            if typed is None:
+                raise self._refuse(key, shown, owner, self._type_text())
+            shown = value.strip() if raw_string else str(value)
+            if not np.isfinite(typed):
+                raise self._refuse(key, shown, owner, "a finite number")
+        elif self.type is Path:
+            if not isinstance(value, (str, os.PathLike)):
+                raise self._refuse(key, shown, owner, self._type_text())
+            typed = Path(value).expanduser()
+            shown = str(typed)
+        elif self.type is str:
+            if not raw_string:
+                raise self._refuse(key, shown, owner, self._type_text())
+            typed = value
+        else:  # an adapter's own type: its constructor parses the string
+            try:
+                typed = value if isinstance(value, self.type) else self.type(value)
+            except (TypeError, ValueError):
+                raise self._refuse(key, shown, owner, self._type_text()) from None
+        self._check_value(key, typed, shown, owner)
+        return typed
+
+    def _type_text(self) -> str:
+        return {
+            bool: "true or false (also 1/0, yes/no, on/off)",
+            int: "a whole number",
+            float: "a number",
+            Path: "a path",
+            str: "a string",
+        }.get(self.type, f"a {self.type.__name__}")
+
+    def _check_value(self, key: str, value: Any, shown: str, owner: str) -> None:
+        ok = True
         if self.choices is not None and value not in self.choices:
-            raise ConfigError(
-                f"teacher '{owner}': option {key}={raw!r} must be one of {', '.join(self.choices)}"
-            )
-        return value
+            ok = False
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if self.min is not None and not (value > self.min if self.min_exclusive else value >= self.min):
+                ok = False
+            if self.max is not None and not (value < self.max if self.max_exclusive else value <= self.max):
+                ok = False
+        if ok and self.check is not None and not self.check(value):
+            ok = False
+        if not ok:
+            raise self._refuse(key, shown, owner, self.constraint() or "valid")
 
 
 @dataclass
@@ -259,8 +377,33 @@ class Teacher:
     options: ClassVar[Mapping[str, Option]] = {}
 
     def __init__(self, device: str = "cpu", **options: Any) -> None:
+        """Every teacher's options pass here: unknown keys refused, defaults applied, values
+        typed and checked against their :class:`Option` (so an adapter built directly, not
+        through the registry, gets the same checks). ``self.config`` holds the result."""
         self.device = device
-        self.config = dict(options)
+        self.config = self.check_options(options)
+
+    @classmethod
+    def check_options(cls, given: Mapping[str, Any], require: bool = True) -> dict[str, Any]:
+        """``given`` (spec strings or Python values) -> every option, typed, checked, defaulted.
+
+        ``require=False`` skips the check that required options are set (the registry resolves
+        specs at config time, before a teacher is built, e.g. to hash the run configuration).
+        """
+        from labelgen.errors import ConfigError
+
+        owner = cls.name or cls.__name__
+        unknown = sorted(set(given) - set(cls.options))
+        if unknown:
+            known = ", ".join(cls.options) or "none"
+            raise ConfigError(f"teacher '{owner}': unknown option(s) {', '.join(unknown)}; known: {known}")
+        config: dict[str, Any] = {}
+        for key, opt in cls.options.items():
+            value = opt.coerce(key, given[key], owner) if key in given else opt.default
+            if value is None and opt.required and require:
+                raise ConfigError(f"teacher '{owner}': option {key}={opt.placeholder} is required ({opt.help})")
+            config[key] = value
+        return config
 
     def provenance(self) -> dict[str, Any]:
         """JSON-able record of what produced the labels (stored in the shard)."""
@@ -274,6 +417,32 @@ class Teacher:
     def checkpoint_hashes(self) -> dict[str, str]:
         """SHA-256 of each checkpoint file this teacher loaded, by path."""
         return {}
+
+    @classmethod
+    def input_paths(cls, options: Mapping[str, Any], sequence_dir: Path | None = None) -> dict[str, tuple[str, Path]]:
+        """What this teacher reads besides the frames, found from its options without loading it
+        (for each shard's input fingerprint, :mod:`labelgen.fingerprint`).
+
+        Maps an option key to ``("model", path)``, a checkpoint file or model folder (hashed), or
+        ``("sequence", path)``, a file or folder inside the sequence folder such as the ``file``
+        teachers' maps (fingerprinted by names, sizes and modification times). By default: a
+        ``Path`` option is a checkpoint; a free-text ``str`` option naming a path that exists
+        inside ``sequence_dir`` is a per-sequence input, one naming a model folder (with
+        ``config.json``) is a model. Override it when a teacher reads files otherwise.
+        """
+        found: dict[str, tuple[str, Path]] = {}
+        for key, opt in cls.options.items():
+            value = options.get(key, opt.default)
+            if value is None or str(value) == "" or getattr(opt, "choices", None) or opt.type not in (str, Path):
+                continue
+            path = Path(str(value)).expanduser()
+            if opt.type is Path:
+                found[key] = ("model", path)
+            elif sequence_dir is not None and (Path(sequence_dir) / path).exists():
+                found[key] = ("sequence", Path(sequence_dir) / path)
+            elif (path / "config.json").is_file():
+                found[key] = ("model", path)
+        return found
 
 
 class DepthTeacher(Teacher):

@@ -38,9 +38,12 @@ class DepthAnythingV2Teacher(DepthTeacher):
     description = "Depth Anything V2 (transformers), per-frame relative disparity, DPT neck features"
     kind = DepthKind.RELATIVE_DISPARITY
     options: ClassVar[Mapping[str, Option]] = {
-        "model": Option(str, "depth-anything/Depth-Anything-V2-Small-hf", "local model dir or cached hub id"),
-        "input_size": Option(int, 518, "lower bound on the network input's short side (pixels)"),
-        "batch": Option(int, 8, "frames per forward pass"),
+        "model": Option(
+            str, "depth-anything/Depth-Anything-V2-Small-hf", "local model dir or cached hub id",
+            check=bool, check_text="a non-empty path or hub id",
+        ),
+        "input_size": Option(int, 518, "lower bound on the network input's short side (pixels)", min=PATCH),
+        "batch": Option(int, 8, "frames per forward pass", min=1),
     }
     # Network-input pixels per cell of each fusion output (patch 14; reassemble x4, x2, x1, x0.5).
     feature_strides: ClassVar[Mapping[str, float]] = {
@@ -55,11 +58,9 @@ class DepthAnythingV2Teacher(DepthTeacher):
         import torch
         from transformers import AutoModelForDepthEstimation
 
-        self.input_size = int(options["input_size"])
-        self.batch = int(options["batch"])
-        if self.input_size < PATCH or self.batch < 1:
-            raise ConfigError(f"teacher '{self.name}': need input_size >= {PATCH} and batch >= 1")
-        self.model_dir = resolve_model_dir(str(options["model"]), self.name)
+        self.input_size = int(self.config["input_size"])
+        self.batch = int(self.config["batch"])
+        self.model_dir = resolve_model_dir(str(self.config["model"]), self.name)
         self.model = load_pretrained(AutoModelForDepthEstimation, self.model_dir, self.name)
         self.model.to(device).eval()
         self._torch = torch

@@ -3,20 +3,56 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import cv2
 import numpy as np
 
 from labelgen.errors import DataError, ConfigError
-from teachers.base import DepthKind, DepthPrediction, DepthTeacher, Option, WindowInput
+from teachers.base import DepthKind, DepthPrediction, DepthTeacher, Option, TrainerClip, WindowInput
+
+# The multiplier a map's data type implies when ``scale`` is not given: 16-bit integer maps
+# (the PNG convention, e.g. Kinect/RealSense, KITTI-style exports) hold millimetres, float maps
+# (``.npy``) hold the unit of ``kind`` already (metres for metric depth).
+SCALE_BY_TYPE = {"uint16": 0.001, "float": 1.0}
+# How far (relative) a map's aspect ratio may differ from the image's: a map at another
+# resolution is resized to the image, but one of another shape cannot belong to it. 2% covers
+# sides rounded to a network's patch multiple (e.g. 924x518 for 1920x1080).
+ASPECT_TOLERANCE = 0.02
+
+
+def _seqinfo_size(sequence_dir: Path) -> tuple[int, int] | None:
+    """(height, width) of a sequence's frames from its seqinfo.ini, or None if it does not say."""
+    import configparser
+
+    parser = configparser.ConfigParser(interpolation=None)
+    parser.optionxform = str
+    try:
+        parser.read_string((sequence_dir / "seqinfo.ini").read_text(encoding="utf-8-sig"))
+        height, width = int(parser["Sequence"]["imHeight"]), int(parser["Sequence"]["imWidth"])
+    except (OSError, UnicodeDecodeError, KeyError, ValueError, configparser.Error):
+        return None
+    return (height, width) if height > 0 and width > 0 else None
+
+
+def _data_type(depth: np.ndarray) -> str | None:
+    if depth.dtype == np.uint16:
+        return "uint16"
+    if np.issubdtype(depth.dtype, np.floating):
+        return "float"
+    return None
 
 
 class FileDepth(DepthTeacher):
-    """Depth maps at ``<sequence>/<dir>/<image stem>.npy`` (float32) or ``.png`` (16-bit).
+    """Depth maps at ``<sequence>/<dir>/<image stem>.npy`` (float, or uint16) or ``.png`` (16-bit).
 
-    Stored values are multiplied by ``scale`` (default 0.001: millimetre PNGs to metres; use
-    ``scale=1`` for ``.npy`` files already in metres).
+    Stored values are multiplied by ``scale``. Not given (the default), it follows the data type:
+    16-bit maps (PNG, or a uint16 ``.npy``) are millimetres (x 0.001), float ``.npy`` maps are
+    used as they are (x 1); an ``.npy`` of any other dtype needs an explicit ``scale``. The
+    provenance records the multiplier applied to each data type read (``scale_applied``).
+
+    A map may have another resolution than the image (it is resized to the image), but not
+    another aspect ratio (beyond :data:`ASPECT_TOLERANCE`): that is a DataError naming the file.
     """
 
     name = "file"
@@ -24,26 +60,65 @@ class FileDepth(DepthTeacher):
     stand_in = True
     frames_are_independent = True
     options = {
-        "dir": Option(str, "depth", "folder inside each sequence holding <image stem>.npy or .png"),
-        "scale": Option(float, 0.001, "multiplier applied to stored values (0.001: mm PNG -> m)"),
+        "dir": Option(
+            str, "depth", "folder inside each sequence holding <image stem>.npy or .png",
+            check=bool, check_text="a non-empty folder name",
+        ),
+        "scale": Option(
+            float, None, "multiplier applied to stored values (default by data type: 16-bit mm -> 0.001, float -> 1)",
+            min=0.0, min_exclusive=True,
+        ),
         "kind": Option(str, "metric", "what the values mean", choices=tuple(k.value for k in DepthKind)),
     }
 
     def __init__(self, device: str = "cpu", **options) -> None:
         super().__init__(device, **options)
-        self.kind = DepthKind(options["kind"])
-        self.dir = options["dir"]
-        self.scale = float(options["scale"])
+        self.kind = DepthKind(self.config["kind"])
+        self.dir = self.config["dir"]
+        self.scale: float | None = self.config["scale"]
+        self._applied: dict[str, float] = {}  # data type -> multiplier, for the current sequence
+        # (h, w) the maps' aspect is checked against: None = the window's frames; () = no check
+        self._frame_size: tuple[int, ...] | None = None
 
-    def _read(self, sequence_dir: Path, image_path: Path) -> np.ndarray:
+    def start_sequence(self) -> None:
+        self._applied = {}
+
+    def scale_for(self, depth: np.ndarray, path: Path) -> float:
+        """The multiplier for a map read from ``path``: ``scale`` if given, else by data type."""
+        data_type = _data_type(depth)
+        if self.scale is not None:
+            self._applied[data_type or str(depth.dtype)] = self.scale
+            return self.scale
+        if data_type is None:
+            raise DataError(
+                f"depth map has dtype {depth.dtype}, whose unit labelgen cannot guess (16-bit maps are read as "
+                "millimetres, float maps as they are); give the multiplier, e.g. --depth file:scale=0.001",
+                path,
+            )
+        self._applied[data_type] = SCALE_BY_TYPE[data_type]
+        return SCALE_BY_TYPE[data_type]
+
+    def provenance(self) -> dict[str, Any]:
+        record = super().provenance()
+        # What was applied to the maps read since the sequence started; before any is read (the
+        # deptr-mot profile records provenance first), what would be applied to each data type.
+        applied = dict(self._applied) or (
+            {"uint16": self.scale, "float": self.scale} if self.scale is not None else dict(SCALE_BY_TYPE)
+        )
+        record["scale_applied"] = applied
+        return record
+
+    def _read(self, sequence_dir: Path, image_path: Path, image_size: tuple[int, ...]) -> np.ndarray:
         folder = Path(sequence_dir) / self.dir
         npy, png = folder / f"{image_path.stem}.npy", folder / f"{image_path.stem}.png"
         if npy.is_file():
+            path = npy
             try:
-                depth = np.load(npy)
+                depth = np.load(npy, allow_pickle=False)
             except (OSError, ValueError) as exc:
                 raise DataError(f"cannot read depth map: {exc}", npy) from None
         elif png.is_file():
+            path = png
             depth = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)
             if depth is None:
                 raise DataError("cannot decode depth PNG", png)
@@ -51,14 +126,45 @@ class FileDepth(DepthTeacher):
                 raise DataError(f"depth PNG must be single-channel 16-bit, got {depth.dtype} {depth.shape}", png)
         else:
             raise DataError(f"missing depth map for {image_path.name} (looked for .npy and .png)", npy.with_suffix(""))
-        if depth.ndim != 2:
-            raise DataError(f"depth map must be 2-D (h, w), got shape {depth.shape}", npy)
-        return depth.astype(np.float32) * np.float32(self.scale)
+        if not isinstance(depth, np.ndarray) or depth.ndim != 2:
+            raise DataError(f"depth map must be 2-D (h, w), got shape {getattr(depth, 'shape', None)}", path)
+        if image_size:
+            self._check_aspect(depth.shape, image_size, path)
+        return depth.astype(np.float32) * np.float32(self.scale_for(depth, path))
+
+    @staticmethod
+    def _check_aspect(shape: tuple[int, ...], image_size: tuple[int, ...], path: Path) -> None:
+        height, width = shape
+        image_h, image_w = image_size
+        if min(height, width) < 1:
+            raise DataError(f"depth map is empty ({width}x{height})", path)
+        if (height, width) == (image_h, image_w):
+            return
+        ratio, image_ratio = width / height, image_w / image_h
+        # one pixel of rounding on the map's shorter side, on top of the tolerance
+        slack = ASPECT_TOLERANCE + 1.0 / min(height, width)
+        if abs(ratio - image_ratio) > slack * image_ratio:
+            raise DataError(
+                f"depth map is {width}x{height} (aspect {ratio:.3f}) but its image is {image_w}x{image_h} "
+                f"(aspect {image_ratio:.3f}): a map of another resolution is resized to the image, "
+                "but it must have the image's aspect ratio",
+                path,
+            )
+
+    def predict_trainer_clip(self, clip: TrainerClip, features: Sequence[str] = ()) -> DepthPrediction:
+        # The clip's frames are resized to the trainer's input (possibly stretched, e.g. to
+        # 480x2048): the maps' aspect is checked against the frames on disk (seqinfo.ini's size).
+        self._frame_size = _seqinfo_size(Path(clip.sequence_dir)) or ()  # unknown: not checked
+        try:
+            return super().predict_trainer_clip(clip, features)
+        finally:
+            self._frame_size = None
 
     def predict(self, window: WindowInput, features: Sequence[str] = ()) -> DepthPrediction:
         if features:
             raise ConfigError(f"depth teacher 'file' offers no features (asked for {', '.join(features)})")
-        maps = [self._read(window.sequence_dir, Path(p)) for p in window.image_paths]
+        size = tuple(window.images.shape[1:3]) if self._frame_size is None else self._frame_size
+        maps = [self._read(window.sequence_dir, Path(p), size) for p in window.image_paths]
         shapes = {m.shape for m in maps}
         if len(shapes) > 1:
             raise DataError(f"depth maps of one sequence differ in size: {sorted(shapes)}", window.sequence_dir / self.dir)

@@ -8,6 +8,10 @@ import numpy as np
 from teachers.base import MaskSet, Option, SegmentRequest, Segmenter, place
 from teachers.seg_simple import ellipse_mask
 
+# The smallest crop cap accepted: a smaller one leaves GrabCut a handful of pixels per box, no
+# colour model to speak of. (A thin box whose crop would shrink to nothing gets the ellipse, flagged.)
+MIN_SIDE = 16
+
 
 class GrabCutSegmenter(Segmenter):
     """GrabCut on a crop around each box (margin ``margin`` x box size), downscaled so that its
@@ -25,10 +29,10 @@ class GrabCutSegmenter(Segmenter):
     description = "STAND-IN: OpenCV GrabCut from the box, ellipse fallback when the mask collapses"
     stand_in = True
     options = {
-        "iterations": Option(int, 3, "GrabCut iterations per box"),
-        "margin": Option(float, 0.25, "context around the box, as a fraction of its size"),
-        "max_side": Option(int, 400, "downscale each crop so its long side is at most this (pixels)"),
-        "min_fraction": Option(float, 0.15, "below this fraction of the box the mask has collapsed"),
+        "iterations": Option(int, 3, "GrabCut iterations per box", min=1),
+        "margin": Option(float, 0.25, "context around the box, as a fraction of its size", min=0.0),
+        "max_side": Option(int, 400, "downscale each crop so its long side is at most this (pixels)", min=MIN_SIDE),
+        "min_fraction": Option(float, 0.15, "below this fraction of the box the mask has collapsed", min=0.0, max=1.0),
     }
 
     def _one(self, image: np.ndarray, region: tuple[int, int, int, int], box: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -42,6 +46,8 @@ class GrabCutSegmenter(Segmenter):
         cx0, cy0, cx1, cy1 = max(0, x0 - mx), max(0, y0 - my), min(w, x1 + mx), min(h, y1 + my)
         crop = image[cy0:cy1, cx0:cx1]
         factor = min(1.0, c["max_side"] / max(crop.shape[:2]))
+        if factor < 1 and min(round(crop.shape[0] * factor), round(crop.shape[1] * factor)) < 1:
+            return ellipse_mask(region, box), True  # a thin box's crop would shrink to nothing
         small = cv2.resize(crop, None, fx=factor, fy=factor, interpolation=cv2.INTER_AREA) if factor < 1 else crop
         sh, sw = small.shape[:2]
         rx0, ry0 = int((x0 - cx0) * factor), int((y0 - cy0) * factor)
@@ -49,6 +55,7 @@ class GrabCutSegmenter(Segmenter):
         rect = (rx0, ry0, max(1, rx1 - rx0), max(1, ry1 - ry0))
         mask = np.zeros((sh, sw), np.uint8)
         bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+        cv2.setRNGSeed(0)  # GrabCut's k-means init draws from OpenCV's RNG: same crop, same mask, in any order
         try:
             cv2.grabCut(np.ascontiguousarray(small[:, :, ::-1]), mask, rect, bgd, fgd, c["iterations"], cv2.GC_INIT_WITH_RECT)
         except cv2.error:

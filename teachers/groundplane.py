@@ -23,16 +23,14 @@ class GroundPlaneDepth(DepthTeacher):
     frames_are_independent = True
     kind = DepthKind.PSEUDO
     options = {
-        "horizon": Option(float, 0.4, "horizon row as a fraction of the image height"),
-        "camera_height": Option(float, 1.6, "camera height above the ground (pseudo-metres)"),
-        "focal": Option(float, 1.0, "focal length as a fraction of the image width"),
-        "max_depth": Option(float, 80.0, "depth at and above the horizon"),
+        "horizon": Option(float, 0.4, "horizon row as a fraction of the image height", min=0.0, max=1.0, max_exclusive=True),
+        "camera_height": Option(float, 1.6, "camera height above the ground (pseudo-metres)", min=0.0, min_exclusive=True),
+        "focal": Option(float, 1.0, "focal length as a fraction of the image width", min=0.0, min_exclusive=True),
+        "max_depth": Option(float, 80.0, "depth at and above the horizon", min=0.0, min_exclusive=True),
     }
 
     def __init__(self, device: str = "cpu", **options) -> None:
         super().__init__(device, **options)
-        if not 0.0 <= options["horizon"] < 1.0:
-            raise ConfigError(f"groundplane: horizon must be in [0, 1), got {options['horizon']}")
         self._cache: dict[tuple[int, int], np.ndarray] = {}
 
     def depth_map(self, width: int, height: int) -> np.ndarray:

@@ -27,8 +27,16 @@ def resolve_model_dir(model: str, owner: str) -> Path:
     path = Path(model).expanduser()
     if path.is_dir():
         if not (path / "config.json").is_file():
-            raise ConfigError(f"teacher '{owner}': model directory {path} has no config.json")
+            raise ConfigError(
+                f"teacher '{owner}': model directory {path} has no config.json "
+                "(expected a transformers model folder: config.json and *.safetensors)"
+            )
         return path
+    if path.exists():
+        raise ConfigError(
+            f"teacher '{owner}': model {path} is a file, expected a transformers model folder "
+            "(config.json and *.safetensors); pass the folder that holds it"
+        )
     if not _HUB_ID.match(model):
         raise ConfigError(f"teacher '{owner}': model directory {path} does not exist")
     from huggingface_hub import snapshot_download
@@ -46,6 +54,15 @@ def resolve_model_dir(model: str, owner: str) -> Path:
         raise ConfigError(f"teacher '{owner}': model {model!r} is not an existing directory, and {why}") from None
 
 
+def _one_line(exc: BaseException) -> str:
+    """An exception's message as one line; torch's advice to load with ``weights_only=False``
+    (which would run code from the file) replaced by what it means."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    if "weights_only" in text or "Weights only load failed" in text:
+        return "a weights file is not a state dict of tensors; labelgen loads weights only"
+    return text if len(text) <= 300 else text[:297] + "..."
+
+
 def load_pretrained(loader: Any, model_dir: Path, owner: str, **kwargs: Any) -> Any:
     """``loader.from_pretrained(model_dir)`` offline, in float32 (autocast does half precision).
 
@@ -59,7 +76,7 @@ def load_pretrained(loader: Any, model_dir: Path, owner: str, **kwargs: Any) -> 
             str(model_dir), local_files_only=True, dtype=torch.float32, output_loading_info=True, **kwargs
         )
     except (OSError, ValueError, RuntimeError) as exc:
-        raise ConfigError(f"teacher '{owner}': cannot load a model from {model_dir}: {exc}") from None
+        raise ConfigError(f"teacher '{owner}': cannot load a model from {model_dir}: {_one_line(exc)}") from None
     missing = [key for key in info["missing_keys"] if not key.endswith("num_batches_tracked")]
     mismatched = list(info["mismatched_keys"])
     if missing or mismatched:

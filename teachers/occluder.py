@@ -30,8 +30,13 @@ class OccluderSegmenter(Segmenter):
     stand_in = True
     uses_depth = True
     options = {
-        "tolerance": Option(float, 0.15, "keep pixels within this relative distance of the box's depth mode"),
-        "core": Option(float, 0.5, "size of the central ellipse used for the mode, as a fraction of the box"),
+        "tolerance": Option(
+            float, 0.15, "keep pixels within this relative distance of the box's depth mode", min=0.0, min_exclusive=True
+        ),
+        "core": Option(
+            float, 0.5, "size of the central ellipse used for the mode, as a fraction of the box",
+            min=0.0, max=1.0, min_exclusive=True,
+        ),
     }
 
     def segment(self, request: SegmentRequest) -> MaskSet:

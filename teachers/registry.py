@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import Any, Iterable
 
 from labelgen.errors import ConfigError
 from teachers.base import DepthTeacher, Segmenter, Teacher
@@ -83,14 +84,10 @@ def resolve(role: str, spec: str) -> tuple[type[Teacher], dict[str, Any]]:
     if entry is None:
         raise ConfigError(f"unknown {role} teacher {name!r}; known: {', '.join(names(role))}")
     cls = entry.load_class()
-    unknown = sorted(set(raw) - set(cls.options))
-    if unknown:
-        known = ", ".join(cls.options) or "none"
-        raise ConfigError(f"teacher '{name}': unknown option(s) {', '.join(unknown)}; known: {known}")
-    options = {key: opt.default for key, opt in cls.options.items()}
-    for key, value in raw.items():
-        options[key] = cls.options[key].parse(key, value, name)
-    return cls, options
+    # The strings are parsed and checked (type, range, choices) by the class's own declarations,
+    # the same code that checks a teacher built directly; required options are checked when the
+    # teacher is built.
+    return cls, cls.check_options(raw, require=False)
 
 
 def build(role: str, spec: str, device: str = "cpu") -> Teacher:
@@ -109,3 +106,55 @@ def build_depth(spec: str, device: str = "cpu") -> DepthTeacher:
 
 def build_segmenter(spec: str, device: str = "cpu") -> Segmenter:
     return build(SEGMENTER, spec, device)  # type: ignore[return-value]
+
+
+# labelgen's own synthetic sequences (labelgen.synthetic) say so in their seqinfo.ini:
+#     [labelgen]
+#     synthetic = true
+# configparser ignores the extra section everywhere else, so the marker survives copies of the
+# folder and costs real datasets nothing.
+SYNTHETIC_SECTION = "labelgen"
+SYNTHETIC_KEY = "synthetic"
+
+
+def is_synthetic(sequence_dir: Path | str) -> bool:
+    """True when ``sequence_dir``'s seqinfo.ini carries labelgen's synthetic-data marker."""
+    import configparser
+
+    parser = configparser.ConfigParser(interpolation=None)
+    try:
+        parser.read_string(Path(sequence_dir, "seqinfo.ini").read_text(encoding="utf-8-sig"))
+        return parser.getboolean(SYNTHETIC_SECTION, SYNTHETIC_KEY, fallback=False)
+    except (OSError, UnicodeDecodeError, ValueError, configparser.Error):
+        return False
+
+
+def stand_in_warning(
+    depth_teacher: Teacher | type[Teacher],
+    segmenter: Teacher | type[Teacher],
+    sequences: Iterable[Any] = (),
+) -> str | None:
+    """The line to log when a run labels real data with stand-in teachers, or None.
+
+    ``sequences`` are the sequences to label (``Sequence`` objects or their folders): None when
+    no teacher is a stand-in, or when every sequence is labelgen's synthetic data (see
+    :func:`is_synthetic`), where stand-ins are the point. Without sequences, stand-ins warn.
+    """
+    stand_ins = [
+        f"{role} '{teacher.name}'"
+        for role, teacher in (("depth", depth_teacher), ("segmenter", segmenter))
+        if getattr(teacher, "stand_in", False)
+    ]
+    if not stand_ins:
+        return None
+    dirs = [Path(getattr(seq, "path", seq)) for seq in sequences]
+    if dirs and all(is_synthetic(d) for d in dirs):
+        return None
+    real = {
+        role: ", ".join(e.name for e in entries(role) if not e.load_class().stand_in) for role in (DEPTH, SEGMENTER)
+    }
+    return (
+        f"stand-in teacher(s) {' and '.join(stand_ins)}: these labels are CPU approximations, not the "
+        "paper's teachers' labels (fine to test a pipeline, not to train on); real teachers: "
+        f"--depth {real[DEPTH] or 'none'}, --segmenter {real[SEGMENTER] or 'none'}"
+    )

@@ -73,8 +73,8 @@ def upsample_crop(low: Any, out_hw: tuple[int, int], region: tuple[int, int, int
 
 def _prompt_options(default_model: str) -> Mapping[str, Option]:
     return {
-        "model": Option(str, default_model, "local model dir or cached hub id"),
-        "box_batch": Option(int, 64, "boxes per decoder call (bounds memory)"),
+        "model": Option(str, default_model, "local model dir or cached hub id", check=bool, check_text="a non-empty path or hub id"),
+        "box_batch": Option(int, 64, "boxes per decoder call (bounds memory)", min=1),
     }
 
 
@@ -87,10 +87,8 @@ class _PromptSegmenter(Segmenter):
         super().__init__(device, **options)
         import torch
 
-        self.box_batch = int(options["box_batch"])
-        if self.box_batch < 1:
-            raise ConfigError(f"teacher '{self.name}': box_batch must be >= 1, got {self.box_batch}")
-        self.model_dir = resolve_model_dir(str(options["model"]), self.name)
+        self.box_batch = int(self.config["box_batch"])
+        self.model_dir = resolve_model_dir(str(self.config["model"]), self.name)
         self.model = self._load(self.model_dir).to(device).eval()
         self.input_size = int(self.model.config.prompt_encoder_config.image_size)
         self._torch = torch

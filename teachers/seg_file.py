@@ -133,11 +133,17 @@ class FileSegmenter(Segmenter):
     description = "STAND-IN: masks from disk (instance-map PNG, per-box NPZ, MOTS RLE)"
     stand_in = True
     options = {
-        "dir": Option(str, "masks", "folder inside each sequence holding <image stem>.png / .npz"),
+        "dir": Option(
+            str, "masks", "folder inside each sequence holding <image stem>.png / .npz",
+            check=bool, check_text="a non-empty folder name",
+        ),
         "format": Option(
             str, "auto", "png (instance map), npz (per-box masks), mots (RLE text), auto (png, else npz)", choices=FORMATS
         ),
-        "file": Option(str, "gt/mots.txt", "format=mots: the MOTS file, relative to the sequence folder"),
+        "file": Option(
+            str, "gt/mots.txt", "format=mots: the MOTS file, relative to the sequence folder",
+            check=bool, check_text="a non-empty file name",
+        ),
         "mots_ids": Option(
             str, "full", "format=mots: a track id matches object_id (full) or object_id % 1000 (instance)",
             choices=("full", "instance"),

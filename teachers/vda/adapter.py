@@ -25,6 +25,9 @@ the features of their own frames. Preprocessing follows the official video infer
 
 from __future__ import annotations
 
+import pickle
+import re
+import zipfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar, Mapping, Sequence
 
@@ -59,11 +62,12 @@ class VideoDepthAnythingTeacher(DepthTeacher):
     description = "Video Depth Anything (official checkpoints; relative disparity or metric depth)"
     options: ClassVar[Mapping[str, Option]] = {
         "checkpoint": Option(
-            Path, None, "video_depth_anything_{vits,vitb,vitl}.pth or metric_video_depth_anything_*.pth"
+            Path, None, "a Video Depth Anything .pth file: video_depth_anything_{vits,vitb,vitl}.pth or "
+            "metric_video_depth_anything_*.pth", required=True,
         ),
         "size": Option(str, "vits", "encoder size of the checkpoint", choices=_SIZES),
         "metric": Option(bool, False, "a metric checkpoint: depth in metres instead of relative disparity"),
-        "input_size": Option(int, 518, "lower bound of the network input's sides, in pixels (rounded to 14)"),
+        "input_size": Option(int, 518, "lower bound of the network input's sides, in pixels (rounded to 14)", min=14),
         "mode": Option(
             str,
             "engine",
@@ -80,23 +84,9 @@ class VideoDepthAnythingTeacher(DepthTeacher):
     }
 
     def __init__(self, device: str = "cpu", **options: Any) -> None:
-        unknown = sorted(set(options) - set(self.options))
-        if unknown:
-            known = ", ".join(self.options)
-            raise ConfigError(f"teacher 'vda': unknown option(s) {', '.join(unknown)}; known: {known}")
-        config = {key: opt.default for key, opt in self.options.items()} | options
-        super().__init__(device, **config)
-        for key in ("size", "mode"):
-            choices = self.options[key].choices or ()
-            if config[key] not in choices:
-                raise ConfigError(f"teacher 'vda': option {key}={config[key]!r} must be one of {', '.join(choices)}")
-        if int(config["input_size"]) < 14:
-            raise ConfigError(f"teacher 'vda': option input_size={config['input_size']!r} must be at least 14")
-        if config["checkpoint"] is None:
-            raise ConfigError("teacher 'vda': option checkpoint=PATH is required (a Video Depth Anything .pth file)")
-        self._checkpoint = Path(config["checkpoint"]).expanduser()
-        if not self._checkpoint.is_file():
-            raise ConfigError(f"teacher 'vda': checkpoint {self._checkpoint} does not exist")
+        super().__init__(device, **options)  # options checked (and defaulted) by Teacher
+        config = self.config
+        self._checkpoint = check_checkpoint_path(config["checkpoint"], self.name)
 
         import torch
 
@@ -194,18 +184,91 @@ class VideoDepthAnythingTeacher(DepthTeacher):
         }
 
 
+# How every torch.save file since torch 1.6 begins (a zip archive), and how the legacy format does
+# (a protocol-2 pickle of torch's magic number).
+_ZIP_MAGIC = b"PK\x03\x04"
+_LEGACY_MAGIC = pickle.dumps(0x1950A86A20F9469CFC6C, protocol=2)
+_WEIGHTS_ONLY = "is not a state dict of tensors; labelgen loads weights only"
+
+
+def check_checkpoint_path(path: Path | str, owner: str) -> Path:
+    """``path`` as a Path, or a ConfigError saying in one line why it cannot be a checkpoint file."""
+    path = Path(path).expanduser()
+    where = f"teacher '{owner}': checkpoint {path}"
+    if path.is_dir():
+        raise ConfigError(f"{where} is a directory, expected a .pth file")
+    if not path.exists():
+        raise ConfigError(f"{where} does not exist")
+    if not path.is_file():
+        raise ConfigError(f"{where} is not a regular file, expected a .pth file")
+    return path
+
+
+def _short_reason(exc: BaseException) -> str:
+    """" (first sentence of the message)" of torch's RuntimeError/OSError, unless it is torch's
+    weights_only advice; "" for others (a KeyError '101' from bad bytes says nothing)."""
+    if not isinstance(exc, (RuntimeError, OSError)) or not str(exc).strip():
+        return ""
+    text = str(exc).strip().splitlines()[0]
+    text = text.split(". ")[0].rstrip(".")
+    return "" if "weights_only" in text else f" ({text[:160]})"
+
+
+def load_state_dict(path: Path, owner: str) -> "dict[str, torch.Tensor]":
+    """The state dict in the checkpoint ``path``, loaded with ``weights_only=True`` (no code runs).
+
+    Every problem is one ConfigError line naming the file: a directory, an empty file, a file
+    that is not a torch checkpoint at all (text, random bytes, a zip of something else), a
+    truncated or corrupt one, and a pickle that needs code or holds anything but tensors
+    ("not a state dict of tensors; labelgen loads weights only"). torch's own advice to retry
+    with ``weights_only=False`` is never relayed: that would run code from the file.
+    """
+    import torch
+
+    path = check_checkpoint_path(path, owner)
+    where = f"teacher '{owner}': checkpoint {path}"
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(len(_LEGACY_MAGIC))
+    except OSError as exc:
+        raise ConfigError(f"{where} cannot be read: {exc.strerror or exc}") from None
+    if not head:
+        raise ConfigError(f"{where} is empty, expected a .pth file")
+    if head.startswith(_ZIP_MAGIC):
+        try:
+            with zipfile.ZipFile(path) as archive:
+                names = archive.namelist()
+        except (zipfile.BadZipFile, OSError, ValueError):
+            raise ConfigError(f"{where} is truncated or corrupt (a zip archive that cannot be read)") from None
+        if not any(name.count("/") == 1 and name.endswith("/data.pkl") for name in names):
+            raise ConfigError(f"{where} is not a PyTorch checkpoint (a zip archive without data.pkl)")
+    elif not head.startswith(_LEGACY_MAGIC):
+        if head[0] == 0x80 and len(head) > 1 and 2 <= head[1] <= 5:  # PROTO opcode: a plain pickle
+            raise ConfigError(f"{where} {_WEIGHTS_ONLY} (a plain Python pickle, not a torch.save file)")
+        raise ConfigError(f"{where} is not a PyTorch checkpoint (not a file written by torch.save)")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:  # the weights-only unpickler refused something
+        needs = re.search(r"GLOBAL ([\w.]+)", str(exc))
+        what = f" (loading it would run code: {needs.group(1)})" if needs else ""
+        raise ConfigError(f"{where} {_WEIGHTS_ONLY}{what}") from None
+    except Exception as exc:  # noqa: BLE001 - torch raises RuntimeError, EOFError, KeyError, ... on bad bytes
+        raise ConfigError(f"{where} is truncated or corrupt{_short_reason(exc)}") from None
+    if not isinstance(state, Mapping):
+        raise ConfigError(f"{where} {_WEIGHTS_ONLY} (it holds an object of type {type(state).__name__})")
+    for key, value in state.items():
+        if not isinstance(value, torch.Tensor):
+            raise ConfigError(f"{where} {_WEIGHTS_ONLY} (its entry {key!r} is of type {type(value).__name__}, not a tensor)")
+    return dict(state)
+
+
 def _load_model(path: Path, size: str, device: "torch.device") -> "VideoDepthAnything":
     """Build the ``size`` network and load the checkpoint at ``path`` into it, checking every key and shape."""
     import torch
 
     from teachers.vda.model import VideoDepthAnything
 
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # a truncated file, a pickle that needs code, not a torch file at all
-        raise ConfigError(f"teacher 'vda': cannot read checkpoint {path}: {exc}") from exc
-    if not isinstance(state, Mapping) or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        raise ConfigError(f"teacher 'vda': checkpoint {path} is not a state dict of tensors")
+    state = load_state_dict(path, "vda")
     with torch.device("meta"):
         model = VideoDepthAnything.from_config(size)
     expected = model.state_dict()

@@ -21,8 +21,11 @@ def test_resolve_types_and_defaults():
     cls, options = registry.resolve(registry.DEPTH, "file:scale=1,kind=pseudo")
     assert cls.name == "file"
     assert options == {"dir": "depth", "scale": 1.0, "kind": "pseudo"}
+    assert registry.resolve(registry.DEPTH, "file")[1]["scale"] is None  # by file type
     cls, options = registry.resolve(registry.DEPTH, "vda:checkpoint=~/w.pth,metric=true")
     assert options["checkpoint"] == Path("~/w.pth").expanduser() and options["metric"] is True
+    # a required option is checked when the teacher is built, not when a spec is resolved (config time)
+    assert registry.resolve(registry.DEPTH, "vda")[1]["checkpoint"] is None
 
 
 @pytest.mark.parametrize(
@@ -30,9 +33,10 @@ def test_resolve_types_and_defaults():
     [
         (registry.DEPTH, "nosuch", "unknown depth teacher 'nosuch'; known: depth-anything-v2, file, groundplane, vda"),
         (registry.SEGMENTER, "file:dirr=x", "teacher 'file': unknown option\\(s\\) dirr; known: dir"),
-        (registry.DEPTH, "file:scale=big", "option scale='big' is not a valid float"),
+        (registry.DEPTH, "file:scale=big", "teacher 'file': option scale='big' must be a number"),
         (registry.DEPTH, "file:kind=inches", "option kind='inches' must be one of metric, relative_disparity, pseudo"),
-        (registry.DEPTH, "vda:metric=maybe", "option metric='maybe' is not a valid bool"),
+        (registry.DEPTH, "vda:metric=maybe", r"option metric='maybe' must be true or false \(also 1/0, yes/no, on/off\)"),
+        (registry.SEGMENTER, "grabcut:margin=-2", "teacher 'grabcut': option margin=-2 must be >= 0"),
     ],
 )
 def test_bad_specs_are_clear(role, spec, message):
@@ -70,3 +74,51 @@ def test_stand_ins_are_marked_in_provenance():
     teacher = registry.build_depth("groundplane")
     assert teacher.provenance()["stand_in"] is True
     assert registry.build_segmenter("box").provenance() == {"name": "box", "stand_in": True, "options": {}}
+
+
+def _sequence_dir(root: Path, name: str, synthetic: bool | None = None) -> Path:
+    folder = root / name
+    folder.mkdir(parents=True)
+    text = f"[Sequence]\nname={name}\nimDir=img1\nframeRate=30\nseqLength=1\nimWidth=8\nimHeight=6\nimExt=.jpg\n"
+    if synthetic is not None:
+        text += f"\n[labelgen]\nsynthetic = {'true' if synthetic else 'false'}\n"
+    (folder / "seqinfo.ini").write_text(text)
+    return folder
+
+
+def test_stand_ins_on_real_data_warn(tmp_path):
+    real = _sequence_dir(tmp_path, "MOT17-02-FRCNN")
+    depth, segmenter = registry.build_depth("groundplane"), registry.build_segmenter("occluder")
+    message = registry.stand_in_warning(depth, segmenter, [real])
+    assert message == (
+        "stand-in teacher(s) depth 'groundplane' and segmenter 'occluder': these labels are CPU approximations, "
+        "not the paper's teachers' labels (fine to test a pipeline, not to train on); real teachers: "
+        "--depth depth-anything-v2, vda, --segmenter edgetam, sam2"
+    )
+    # one stand-in is enough; classes work as well as instances (the check can run before loading)
+    sam2_cls, _ = registry.resolve(registry.SEGMENTER, "sam2")
+    assert registry.stand_in_warning(depth, sam2_cls, [real]).startswith("stand-in teacher(s) depth 'groundplane':")
+    assert registry.stand_in_warning(depth, segmenter) is not None  # no sequences: cannot tell, so warn
+    # a marker that says false, or an unreadable seqinfo, is real data
+    assert registry.stand_in_warning(depth, segmenter, [_sequence_dir(tmp_path, "B", synthetic=False)])
+    broken = tmp_path / "C"
+    broken.mkdir()
+    (broken / "seqinfo.ini").write_bytes(b"\xff\xfe garbage [")
+    assert registry.stand_in_warning(depth, segmenter, [broken])
+
+
+def test_real_teachers_and_the_synthetic_demo_do_not_warn(tmp_path):
+    vda_cls, _ = registry.resolve(registry.DEPTH, "vda")
+    sam2_cls, _ = registry.resolve(registry.SEGMENTER, "sam2")
+    real = _sequence_dir(tmp_path, "real")
+    demo = _sequence_dir(tmp_path, "DEMO-01", synthetic=True)
+    assert registry.stand_in_warning(vda_cls, sam2_cls, [real]) is None
+    stand_ins = registry.build_depth("file"), registry.build_segmenter("box")
+    assert registry.is_synthetic(demo) and not registry.is_synthetic(real)
+    assert registry.stand_in_warning(*stand_ins, [demo]) is None
+
+    class Seq:  # a labelgen.mot.Sequence is accepted for its folder (``.path``)
+        path = demo
+
+    assert registry.stand_in_warning(*stand_ins, [Seq()]) is None
+    assert registry.stand_in_warning(*stand_ins, [demo, real]) is not None  # any real sequence warns

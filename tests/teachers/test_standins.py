@@ -93,9 +93,79 @@ def test_file_depth_png_and_npy(tmp_path):
     pred = registry.build_depth("file:scale=0.001").predict(window(tmp_path))
     assert pred.kind is DepthKind.METRIC and pred.depth.shape == (2, 6, 8)
     assert pred.depth[0, 0, 0] == pytest.approx(2.5)
-    assert pred.depth[1, 0, 0] == pytest.approx(0.002)  # scale applies to .npy too
+    assert pred.depth[1, 0, 0] == pytest.approx(0.002)  # an explicit scale applies to .npy too
     with pytest.raises(DataError, match="depth/000003: missing depth map for 000003.jpg"):
         registry.build_depth("file").predict(window(tmp_path, n=3))
+
+
+def test_file_depth_npy_metre_maps_are_not_divided(tmp_path):
+    (tmp_path / "depth").mkdir()
+    np.save(tmp_path / "depth" / "000001.npy", np.full((6, 8), 2.0, np.float32))
+    np.save(tmp_path / "depth" / "000002.npy", np.full((6, 8), 7.25, np.float64))
+    teacher = registry.build_depth("file")  # no scale: by data type
+    pred = teacher.predict(window(tmp_path))
+    assert pred.depth[0, 0, 0] == 2.0 and pred.depth[1, 0, 0] == 7.25  # was 0.002 and 0.00725
+    record = teacher.provenance()
+    assert record["options"]["scale"] is None and record["scale_applied"] == {"float": 1.0}
+
+
+def test_file_depth_png_mm_maps_are_scaled(tmp_path):
+    (tmp_path / "depth").mkdir()
+    cv2.imwrite(str(tmp_path / "depth" / "000001.png"), np.full((6, 8), 2500, np.uint16))
+    np.save(tmp_path / "depth" / "000002.npy", np.full((6, 8), 4000, np.uint16))  # 16-bit: millimetres too
+    teacher = registry.build_depth("file")
+    assert teacher.provenance()["scale_applied"] == {"uint16": 0.001, "float": 1.0}  # the rule, before any read
+    pred = teacher.predict(window(tmp_path))
+    assert pred.depth[0, 0, 0] == pytest.approx(2.5) and pred.depth[1, 0, 0] == pytest.approx(4.0)
+    assert teacher.provenance()["scale_applied"] == {"uint16": 0.001}
+    teacher.start_sequence()  # per sequence
+    np.save(tmp_path / "depth" / "000001.npy", np.full((6, 8), 3.0, np.float32))  # .npy is read first
+    teacher.predict(window(tmp_path, n=1))
+    assert teacher.provenance()["scale_applied"] == {"float": 1.0}
+
+
+def test_file_depth_scale_override(tmp_path):
+    (tmp_path / "depth").mkdir()
+    cv2.imwrite(str(tmp_path / "depth" / "000001.png"), np.full((6, 8), 2500, np.uint16))
+    np.save(tmp_path / "depth" / "000002.npy", np.full((6, 8), 3.0, np.float32))
+    teacher = registry.build_depth("file:scale=0.5,kind=pseudo")
+    pred = teacher.predict(window(tmp_path))
+    assert pred.kind is DepthKind.PSEUDO
+    assert pred.depth[0, 0, 0] == 1250.0 and pred.depth[1, 0, 0] == 1.5
+    record = teacher.provenance()
+    assert record["options"]["scale"] == 0.5 and record["scale_applied"] == {"uint16": 0.5, "float": 0.5}
+    assert registry.build_depth("file:scale=1").predict(window(tmp_path, n=1)).depth[0, 0, 0] == 2500.0
+
+
+def test_file_depth_npy_of_an_unknown_unit_needs_a_scale(tmp_path):
+    (tmp_path / "depth").mkdir()
+    np.save(tmp_path / "depth" / "000001.npy", np.full((6, 8), 2500, np.int32))
+    with pytest.raises(DataError, match=r"depth/000001.npy: depth map has dtype int32, .*file:scale=0.001"):
+        registry.build_depth("file").predict(window(tmp_path, n=1))
+    assert registry.build_depth("file:scale=0.001").predict(window(tmp_path, n=1)).depth[0, 0, 0] == pytest.approx(2.5)
+
+
+def test_file_depth_aspect_mismatch_is_an_error(tmp_path):
+    (tmp_path / "depth").mkdir()
+    np.save(tmp_path / "depth" / "000001.npy", np.ones((50, 100), np.float32))  # 100x50 for 1920x1080 images
+    with pytest.raises(DataError) as info:
+        registry.build_depth("file").predict(window(tmp_path, n=1, h=1080, w=1920))
+    message = str(info.value)
+    assert message.startswith(str(tmp_path / "depth" / "000001.npy") + ": ")
+    assert "depth map is 100x50 (aspect 2.000) but its image is 1920x1080 (aspect 1.778)" in message
+    # the portrait map of a landscape image, as a 16-bit PNG
+    (tmp_path / "depth" / "000001.npy").unlink()
+    cv2.imwrite(str(tmp_path / "depth" / "000001.png"), np.ones((8, 6), np.uint16))
+    with pytest.raises(DataError, match=r"000001.png: depth map is 6x8 .* must have the image's aspect ratio"):
+        registry.build_depth("file").predict(window(tmp_path, n=1))
+
+
+@pytest.mark.parametrize("map_hw", [(270, 480), (540, 960), (518, 924), (1080, 1920)])
+def test_file_depth_same_aspect_other_resolution_is_allowed(tmp_path, map_hw):
+    (tmp_path / "depth").mkdir()
+    np.save(tmp_path / "depth" / "000001.npy", np.full(map_hw, 5.0, np.float32))
+    pred = registry.build_depth("file").predict(window(tmp_path, n=1, h=1080, w=1920))
+    assert pred.depth.shape == (1, *map_hw) and pred.depth[0, 0, 0] == 5.0  # resized to the image downstream
 
 
 def test_file_depth_rejects_a_colour_png(tmp_path):
@@ -103,6 +173,25 @@ def test_file_depth_rejects_a_colour_png(tmp_path):
     cv2.imwrite(str(tmp_path / "depth" / "000001.png"), np.zeros((6, 8, 3), np.uint8))
     with pytest.raises(DataError, match="single-channel 16-bit"):
         registry.build_depth("file").predict(window(tmp_path, n=1))
+
+
+def test_grabcut_does_not_depend_on_what_ran_before():
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 255, (60, 80, 3), dtype=np.uint8)
+    image[20:50, 30:45] = 250
+    req = request(image, [[28.5, 18.2, 19.0, 33.0]])
+    segmenter = registry.build_segmenter("grabcut:iterations=1")
+    first = segmenter.segment(req).masks[0]
+    other = request(rng.integers(0, 255, (90, 90, 3), dtype=np.uint8), [[10, 10, 50, 60], [30, 5, 40, 80]])
+    segmenter.segment(other)  # advances OpenCV's RNG, which GrabCut's k-means draws from
+    np.testing.assert_array_equal(segmenter.segment(req).masks[0], first)
+
+
+def test_grabcut_thin_boxes_fall_back_instead_of_crashing():
+    image = np.random.default_rng(1).integers(0, 255, (1200, 400, 3)).astype(np.uint8)
+    req = request(image, [[100, 10, 3, 1000], [10, 10, 380, 4]])  # crops that a 16 px cap shrinks to nothing
+    result = registry.build_segmenter("grabcut:max_side=16,margin=0").segment(req)
+    assert result.fallback.all()
 
 
 def test_groundplane_geometry(tmp_path):
@@ -115,3 +204,24 @@ def test_groundplane_geometry(tmp_path):
     below = column[column < 50]
     assert below.size == 48 and np.all(np.diff(below) < 0)  # nearer toward the bottom
     assert np.all(pred.depth[0] == column[:, None])
+
+
+def test_file_depth_aspect_is_checked_against_the_frames_on_disk_in_trainer_clips(tmp_path):
+    from teachers.base import TrainerClip
+
+    (tmp_path / "depth").mkdir()
+    (tmp_path / "seqinfo.ini").write_text(
+        "[Sequence]\nname=S\nimDir=img1\nframeRate=30\nseqLength=1\nimWidth=160\nimHeight=90\nimExt=.jpg\n"
+    )
+    np.save(tmp_path / "depth" / "000001.npy", np.full((90, 160), 4.0, np.float32))
+    # frames stretched to a trainer input of another aspect (as 480x2048 is for 1920x1080)
+    clip = TrainerClip(np.zeros((1, 3, 28, 112), np.float32), [tmp_path / "img1" / "000001.jpg"], [1], tmp_path)
+    teacher = registry.build_depth("file")
+    pred = teacher.predict_trainer_clip(clip)
+    assert pred.depth.shape == (1, 28, 112) and np.allclose(pred.depth, 4.0)
+    np.save(tmp_path / "depth" / "000001.npy", np.full((90, 90), 4.0, np.float32))  # not the frames' aspect
+    with pytest.raises(DataError, match="depth map is 90x90 .* but its image is 160x90"):
+        teacher.predict_trainer_clip(clip)
+    # and the per-window path is unaffected afterwards
+    with pytest.raises(DataError, match="but its image is 8x6"):
+        teacher.predict(window(tmp_path, n=1))

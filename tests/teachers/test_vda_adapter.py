@@ -136,3 +136,136 @@ def test_official_mode_over_padded_windows_is_the_official_video(checkpoint: Pat
 def test_metric_checkpoint_gives_metric_kind(checkpoint: Path) -> None:
     teacher = VideoDepthAnythingTeacher(checkpoint=checkpoint, metric=True)
     assert teacher.kind is DepthKind.METRIC
+
+
+# --- checkpoint files that are not checkpoints: one line each, never torch's weights_only advice ---
+
+
+class _NotATensor:
+    """A class a pickle has to import (and so run code) to load."""
+
+
+def _bad_checkpoints(tmp_path: Path) -> dict[str, Path]:
+    import pickle
+
+    paths = {name: tmp_path / f"{name}.pth" for name in (
+        "directory", "text", "random", "empty", "plain_pickle", "pickled_object", "dict_of_ints", "truncated", "zip",
+    )}
+    paths["directory"].mkdir()
+    paths["text"].write_text("hello, this is not a checkpoint\n")
+    noise = np.random.default_rng(0).integers(0, 256, 4096, dtype=np.uint8)
+    noise[0] = 0x13  # not a zip (PK) or pickle (0x80) header
+    paths["random"].write_bytes(noise.tobytes())
+    paths["empty"].write_bytes(b"")
+    paths["plain_pickle"].write_bytes(pickle.dumps(_NotATensor()))
+    torch.save(_NotATensor(), paths["pickled_object"])
+    torch.save({"pretrained.cls_token": 1, "note": "hello"}, paths["dict_of_ints"])
+    torch.save({"weight": torch.zeros(1000)}, tmp_path / "whole.pth")
+    whole = (tmp_path / "whole.pth").read_bytes()
+    paths["truncated"].write_bytes(whole[: len(whole) // 2])
+    import zipfile
+
+    with zipfile.ZipFile(paths["zip"], "w") as archive:
+        archive.writestr("weights/readme.txt", "not torch")
+    return paths
+
+
+@pytest.mark.parametrize(
+    "kind, expected",
+    [
+        ("directory", "is a directory, expected a .pth file"),
+        ("text", "is not a PyTorch checkpoint (not a file written by torch.save)"),
+        ("random", "is not a PyTorch checkpoint (not a file written by torch.save)"),
+        ("empty", "is empty, expected a .pth file"),
+        ("plain_pickle", "is not a state dict of tensors; labelgen loads weights only (a plain Python pickle"),
+        ("pickled_object", "is not a state dict of tensors; labelgen loads weights only (loading it would run code: "),
+        ("dict_of_ints", "is not a state dict of tensors; labelgen loads weights only (its entry 'pretrained.cls_token' "
+                         "is of type int, not a tensor)"),
+        ("truncated", "is truncated or corrupt"),
+        ("zip", "is not a PyTorch checkpoint (a zip archive without data.pkl)"),
+    ],
+)
+def test_bad_checkpoint_files_are_one_clear_line(tmp_path: Path, kind: str, expected: str) -> None:
+    path = _bad_checkpoints(tmp_path)[kind]
+    with pytest.raises(ConfigError) as info:
+        VideoDepthAnythingTeacher(checkpoint=path)
+    message = str(info.value)
+    assert message.startswith(f"teacher 'vda': checkpoint {path} {expected}"), message
+    assert "\n" not in message
+    assert "weights_only" not in message and "Weights only" not in message and "trust" not in message
+
+
+def test_pickled_object_names_the_code_it_would_run(tmp_path: Path) -> None:
+    path = _bad_checkpoints(tmp_path)["pickled_object"]
+    with pytest.raises(ConfigError, match=r"would run code: [\w.]*_NotATensor\)$"):
+        VideoDepthAnythingTeacher(checkpoint=path)
+
+
+def test_a_legacy_torch_file_still_loads(tmp_path: Path) -> None:
+    from teachers.vda.adapter import load_state_dict
+
+    path = tmp_path / "legacy.pth"
+    torch.save({"a": torch.ones(2)}, path, _use_new_zipfile_serialization=False)
+    assert torch.equal(load_state_dict(path, "vda")["a"], torch.ones(2))
+
+
+def test_options_are_checked_by_the_base_class(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"^teacher 'vda': unknown option\(s\) sise; known: checkpoint, size,"):
+        VideoDepthAnythingTeacher(checkpoint=tmp_path / "x.pth", sise="vits")
+    with pytest.raises(ConfigError, match=r"^teacher 'vda': option mode='fast' must be one of engine, official$"):
+        VideoDepthAnythingTeacher(checkpoint=tmp_path / "x.pth", mode="fast")
+    with pytest.raises(ConfigError, match=r"^teacher 'vda': option input_size=13 must be >= 14$"):
+        VideoDepthAnythingTeacher(checkpoint=tmp_path / "x.pth", input_size=13)
+    with pytest.raises(ConfigError, match=r"^teacher 'vda': option metric='maybe' must be true or false"):
+        VideoDepthAnythingTeacher(checkpoint=tmp_path / "x.pth", metric="maybe")
+
+
+# --- transformers model folders (sam2, edgetam, depth-anything-v2) ---
+
+
+def test_hf_model_that_is_a_file_is_one_clear_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from teachers.hf import resolve_model_dir
+
+    weights = tmp_path / "models" / "model.safetensors"
+    weights.parent.mkdir()
+    weights.write_bytes(b"\0" * 16)
+    monkeypatch.chdir(tmp_path)
+    # absolute, and relative in the shape of a hub id (was: "not in the local Hugging Face cache")
+    for given in (weights, Path("models/model.safetensors")):
+        with pytest.raises(ConfigError) as info:
+            resolve_model_dir(str(given), "sam2")
+        assert str(info.value) == (
+            f"teacher 'sam2': model {given} is a file, expected a transformers model folder "
+            "(config.json and *.safetensors); pass the folder that holds it"
+        )
+
+
+def test_hf_folder_without_config_is_one_clear_line(tmp_path: Path) -> None:
+    from teachers.hf import resolve_model_dir
+
+    with pytest.raises(ConfigError) as info:
+        resolve_model_dir(str(tmp_path), "depth-anything-v2")
+    assert str(info.value) == (
+        f"teacher 'depth-anything-v2': model directory {tmp_path} has no config.json "
+        "(expected a transformers model folder: config.json and *.safetensors)"
+    )
+
+
+def test_hf_load_errors_never_relay_weights_only_advice(tmp_path: Path) -> None:
+    from teachers.hf import load_pretrained
+
+    class Loader:
+        @staticmethod
+        def from_pretrained(*args, **kwargs):
+            raise OSError(
+                "Weights only load failed. In PyTorch 2.6, we changed the default value of the `weights_only` "
+                "argument in `torch.load` from `False` to `True`. Re-running `torch.load` with `weights_only` set "
+                "to `False` will likely succeed, but it can result in arbitrary code execution."
+            )
+
+    with pytest.raises(ConfigError) as info:
+        load_pretrained(Loader, tmp_path, "sam2")
+    assert str(info.value) == (
+        f"teacher 'sam2': cannot load a model from {tmp_path}: "
+        "a weights file is not a state dict of tensors; labelgen loads weights only"
+    )
