@@ -57,11 +57,18 @@ HDF5 handles are opened lazily, in the process that reads: the dataset holds onl
 small per-shard index (frame numbers, image names, instance offsets, attributes), and opens a
 shard on its first ``__getitem__`` in a process (tracked by pid), so it works with
 ``DataLoader(num_workers > 0)`` under fork or spawn.
+
+Both opens (the index in ``__init__``, each process's handle) go through the checked
+:func:`~labelgen.shard.reader.open_shard`, and every read through
+:func:`~labelgen.shard.reader.read_dataset`: a broken shard (schema, attributes, offsets; a
+chunk that fails its checksum or decompression; a shard rewritten with other sizes since the
+index was read) is a :class:`~labelgen.errors.ShardError` naming the file and the dataset.
 """
 
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -76,7 +83,7 @@ from labelgen.errors import ConfigError, ShardError
 from labelgen.shard.reader import ImageRoot, find_sequence_dir, image_size
 from labelgen.labels import normalise
 from labelgen.mot.images import load_rgb
-from labelgen.shard.reader import open_shard
+from labelgen.shard.reader import open_shard, read_dataset
 from teachers.base import DepthKind
 
 LABEL_COLUMNS = (
@@ -100,8 +107,23 @@ def window_starts(num_frames: int, window: int, stride: int, short: str = "whole
 
 def read_frame_labels(h5: h5py.File, start: int, count: int) -> dict[str, np.ndarray]:
     """The ``instances`` rows [start, start + count) of an open shard, one array per column."""
-    group = h5["instances"]
-    return {name: group[name][start:start + count] for name in LABEL_COLUMNS}
+    return {name: read_dataset(h5, f"instances/{name}", slice(start, start + count)) for name in LABEL_COLUMNS}
+
+
+def _warn_undefined_norm(shard) -> None:
+    """Say so when the shard's normalisation gives ``depth_norm`` NaN for labels that are finite
+    (NaN constants, or high == low from a constant depth): ``labelgen validate`` rejects it."""
+    depth = shard.read("instances/depth")
+    finite = np.isfinite(depth)
+    if not finite.any():
+        return
+    low, high = shard.norm
+    if not np.all(np.isfinite(normalise(depth[finite][:1].astype(np.float32), low, high, shard.depth_kind))):
+        warnings.warn(
+            f"{shard.path}: depth_norm_low/high = ({low:.4g}, {high:.4g}) give depth_norm NaN for every "
+            f"instance although {int(finite.sum())} labels are finite (`labelgen validate` rejects this shard)",
+            stacklevel=4,
+        )
 
 
 @dataclass(frozen=True)
@@ -130,6 +152,7 @@ class ShardIndex:
             for key in ("depth_kind", "depth_norm_low", "depth_norm_high"):
                 if key not in attrs:
                     raise ShardError(f"{shard.path}: attribute {key} is missing")
+            _warn_undefined_norm(shard)
             return cls(
                 path=shard.path,
                 sequence=shard.sequence,
@@ -140,7 +163,7 @@ class ShardIndex:
                 image=tuple(str(s) for s in frames["image"]),
                 instance_start=frames["instance_start"],
                 instance_count=frames["instance_count"],
-                classes=tuple(int(c) for c in np.unique(shard.h5["instances/class"][()])),
+                classes=tuple(int(c) for c in np.unique(shard.read("instances/class"))),
                 feature_names=tuple(shard.feature_names),
                 has_depth=shard.has_depth,
                 source=attrs.get("source"),
@@ -290,11 +313,17 @@ class ShardWindowDataset(Dataset):
             self._pid = pid
         h5 = self._files.get(shard)
         if h5 is None:
-            path = self.shards[shard].path
-            try:
-                h5 = h5py.File(path, "r")
-            except OSError as exc:
-                raise ShardError(f"{path}: cannot open as HDF5: {exc}") from None
+            idx = self.shards[shard]
+            opened = open_shard(idx.path)  # checked again: the file may have been replaced since __init__
+            then = (idx.num_frames, int(idx.instance_count.sum()))
+            now = (opened.num_frames, opened.num_instances)
+            if now != then:
+                opened.close()
+                raise ShardError(
+                    f"{idx.path}: changed since the dataset was built ({then[0]} frames, {then[1]} instances "
+                    f"then; {now[0]} frames, {now[1]} instances now): build the dataset again"
+                )
+            h5 = opened.h5
             self._files[shard] = h5
         return h5
 
@@ -320,9 +349,9 @@ class ShardWindowDataset(Dataset):
             out.update(self._dfine_targets(shard, row, lab, boxes, size))
         else:
             out.update(self._labelgen_targets(idx, lab, boxes, size))
-        out["features"] = {name: self._map(h5[f"features/{name}"][row], plan) for name in self.features}
+        out["features"] = {name: self._map(read_dataset(h5, f"features/{name}", row), plan) for name in self.features}
         if self.depth_maps:
-            out["depth_map"] = self._map(h5["depth"][row].astype(np.float32), plan)
+            out["depth_map"] = self._map(read_dataset(h5, "depth", row).astype(np.float32), plan)
         if self.images:
             out["image"] = self._image(shard, row, plan)
         return out

@@ -49,7 +49,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from labelgen.atomic import atomic_write
-from labelgen.errors import ConfigError
+from labelgen.errors import ConfigError, ShardError
 from labelgen.mot.boxes import MOT_CLASSES
 from labelgen.shard.reader import Shard, image_size, open_shard
 
@@ -78,7 +78,7 @@ def coco_dict(shard_paths: Iterable[str | Path]) -> dict[str, Any]:
     if not paths:
         raise ConfigError("export-coco needs at least one shard")
     for path in paths:
-        with open_shard(path) as shard:
+        with open_shard(path) as shard:  # checked: a broken shard is one ShardError naming it
             if shard.sequence in sequences:
                 raise ConfigError(
                     f"{path}: sequence {shard.sequence} is also in {sequences[shard.sequence]['shard']}; "
@@ -150,6 +150,17 @@ def _add_shard(shard: Shard, images: list[dict], annotations: list[dict], classe
     width, height = image_size(shard.attrs, shard.path)
     frames = shard.frames
     inst = shard.instances
+    # open_shard checked this already; an export must never invent or drop annotations
+    count, start = np.asarray(frames["instance_count"]), np.asarray(frames["instance_start"])
+    expected_start = np.concatenate([[0], np.cumsum(count)[:-1]]) if count.size else count
+    if int(count.sum()) != inst.num_rows or np.any(count < 0) or np.any(start != expected_start):
+        raise ShardError(
+            f"{shard.path}: frames/instance_count sums to {int(count.sum())} (offsets in instance_start), "
+            f"instances has {inst.num_rows} rows: refusing to export"
+        )
+    for column in ("box", "visibility"):  # written as plain numbers: a NaN would make invalid JSON
+        if not np.all(np.isfinite(inst[column])):
+            raise ShardError(f"{shard.path}: instances/{column} holds non-finite values: refusing to export")
     raw = np.asarray(inst["depth"])
     depth, depth_valid = _valid_values(raw)
     # normalise clips +-inf to 0 / 1: a depth_norm is valid only where the depth is

@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, NamedTuple, Sequence
 
-import h5py
 import numpy as np
 import torch
 from torch.utils.data import Dataset
@@ -36,7 +35,7 @@ from labelgen.alignment import DEPTR_ALIGNMENT, cosine_alignment_loss
 from labelgen.errors import ConfigError, ShardError
 from labelgen.mot.images import load_rgb
 from labelgen.profiles.deptr_mot import PROFILE, check_input_name, trainer_boxes, trainer_frames
-from labelgen.shard.reader import ImageRoot, find_sequence_dir, image_size, open_shard
+from labelgen.shard.reader import ImageRoot, find_sequence_dir, image_size, open_shard, read_dataset
 
 # Their ``depth_fea`` list: index i holds layer_{i+1}; the alignment loss reads indexes 1..3.
 DEPTH_FEA_LAYERS = ("layer_1", "layer_2", "layer_3", "layer_4")
@@ -71,24 +70,26 @@ class _ShardIndex:
 
 
 class _OpenShard:
-    """A shard opened in the reading process, with its small tables read once."""
+    """A shard opened (checked) in the reading process, with its small tables read once; every
+    read failure is a ShardError naming the file and the dataset."""
 
     def __init__(self, path: Path, trainer_input: str) -> None:
-        try:
-            self.h5 = h5py.File(path, "r")
-        except OSError as exc:
-            raise ShardError(f"{path}: cannot open as HDF5: {exc}") from None
-        self.group = self.h5[f"trainer/{trainer_input}"]
+        self.shard = open_shard(path)
+        self.h5 = self.shard.h5
+        self.group = self.shard.trainer(trainer_input).group
         inst = self.h5["instances"]
-        self.box = inst["box"][()]
-        self.cls = inst["class"][()].astype(np.int64)
-        self.track_id = inst["track_id"][()].astype(np.int64)
-        targets = self.group["targets"]
-        self.t_clip = targets["clip"][()]
-        self.t_slot = targets["slot"][()]
-        self.t_instance = targets["instance"][()]
-        self.t_depth = targets["depth"][()].astype(np.float32)
-        self.mask_area = self.group["mask_area"][()]
+        self.box = read_dataset(inst, "box")
+        self.cls = read_dataset(inst, "class").astype(np.int64)
+        self.track_id = read_dataset(inst, "track_id").astype(np.int64)
+        self.t_clip = read_dataset(self.group, "targets/clip")
+        self.t_slot = read_dataset(self.group, "targets/slot")
+        self.t_instance = read_dataset(self.group, "targets/instance")
+        self.t_depth = read_dataset(self.group, "targets/depth").astype(np.float32)
+        self.mask_area = read_dataset(self.group, "mask_area")
+
+    def features(self, kind: str, name: str, rows: list[int]) -> np.ndarray:
+        """(len(rows), C, h, w) float32 maps ``kind/name`` of frame rows ``rows``."""
+        return np.stack([read_dataset(self.group, f"{kind}/{name}", r) for r in rows]).astype(np.float32)
 
 
 class DeptrBatch(NamedTuple):
@@ -219,7 +220,7 @@ class DeptrClipDataset(Dataset):
                         f"{attrs.get('feature_format')!r}); use features={other!r} or relabel with --feature-format both"
                     )
             if self.label_map is not None:
-                unmapped = sorted(set(np.unique(shard.h5["instances/class"][()]).tolist()) - set(self.label_map))
+                unmapped = sorted(set(np.unique(read_dataset(shard.h5, "instances/class")).tolist()) - set(self.label_map))
                 if unmapped:
                     raise ConfigError(f"{shard.path}: class {unmapped[0]} is not in label_map (it maps {sorted(self.label_map)})")
             frames = shard.frames
@@ -272,10 +273,8 @@ class DeptrClipDataset(Dataset):
             frames = np.stack([load_rgb(Path(idx.image_paths[r]), idx.image_size) for r in rows])
             sample["images"] = torch.from_numpy(trainer_frames(frames, idx.input_hw))
         if self.layers:
-            group = opened.group[FEATURE_GROUPS[self.features]]
-            sample["features"] = {
-                name: torch.from_numpy(np.stack([group[name][r] for r in rows]).astype(np.float32)) for name in self.layers
-            }
+            kind = FEATURE_GROUPS[self.features]
+            sample["features"] = {name: torch.from_numpy(opened.features(kind, name, rows)) for name in self.layers}
         return sample
 
     def _target(self, idx: _ShardIndex, opened: _OpenShard, clip: int, slot: int, row: int, lo: int, hi: int) -> dict[str, Any]:
@@ -325,7 +324,7 @@ class DeptrClipDataset(Dataset):
         """Close the shards this process opened."""
         if self._pid == os.getpid():
             for opened in self._open.values():
-                opened.h5.close()
+                opened.shard.close()
         self._open = {}
 
     def __getstate__(self) -> dict[str, Any]:

@@ -1,4 +1,14 @@
-"""Reading shards from Python or a notebook: ``labelgen.open_shard(path)``."""
+"""Reading shards from Python or a notebook: ``labelgen.open_shard(path)``.
+
+Every consumer (this reader, the training Datasets, ``export-coco``, ``preview``, ``inspect``)
+opens a shard through :func:`open_shard`, which checks its structure first
+(:func:`labelgen.shard.validate.structure_errors`: schema version, required attributes, groups
+and datasets with their dtypes and shapes, attributes that parse, frame offsets that add up);
+a file that fails becomes one :class:`~labelgen.errors.ShardError` naming the file and the
+problem. Reads after the open go through :func:`read_dataset`, so an HDF5 read failure later
+(a checksum mismatch, a corrupt compressed chunk, a truncated file) is also a ShardError naming
+the file and the dataset, never a bare ``OSError``.
+"""
 
 from __future__ import annotations
 
@@ -10,7 +20,53 @@ import h5py
 import numpy as np
 
 from labelgen.errors import ShardError
+from labelgen.shard.validate import structure_errors
 from teachers.base import DepthKind
+
+# h5py's errors for an object or chunk it cannot read (see labelgen.shard.validate.READ_ERRORS)
+_H5_READ_ERRORS = (OSError, RuntimeError)
+
+
+def _where(h5: h5py.Group) -> str:
+    try:
+        return h5.file.filename
+    except (ValueError, RuntimeError):  # a closed file
+        return "<closed shard>"
+
+
+def read_dataset(h5: h5py.Group, name: str, selection: Any = ()) -> np.ndarray:
+    """``h5[name][selection]`` (strings decoded), any HDF5 failure a ShardError naming the file
+    and the dataset: a checksum mismatch, a corrupt gzip chunk, a truncated file."""
+    full = f"{h5.name.rstrip('/')}/{name}".lstrip("/")
+    try:
+        ds = h5[name]
+    except KeyError:
+        raise ShardError(f"{_where(h5)}: no dataset {full}") from None
+    except _H5_READ_ERRORS as exc:
+        raise ShardError(f"{_where(h5)}: cannot open dataset {full}: {exc}") from None
+    if not isinstance(ds, h5py.Dataset):
+        raise ShardError(f"{_where(h5)}: {full} is a group, not a dataset")
+    try:
+        return ds.asstr()[selection] if h5py.check_string_dtype(ds.dtype) else ds[selection]
+    except _H5_READ_ERRORS as exc:
+        raise ShardError(f"{_where(h5)}: cannot read {full}: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ShardError(f"{_where(h5)}: cannot read {full}: {exc}") from None
+
+
+def _open_h5(path: Path) -> h5py.File:
+    try:
+        return h5py.File(path, "r")
+    except OSError as exc:  # FileNotFoundError, IsADirectoryError, not HDF5, truncated
+        raise ShardError(f"{path}: cannot open as HDF5: {exc}") from None
+
+
+def check_open(path: Path, h5: h5py.File) -> None:
+    """Raise one ShardError if the open file ``h5`` fails the structural check."""
+    errors = structure_errors(h5, complete=False)
+    if errors:
+        more = f" (and {len(errors) - 1} more; `labelgen validate {path}` lists them)" if len(errors) > 1 else ""
+        raise ShardError(f"{path}: not a valid shard: {errors[0]}{more}")
 
 
 class Table(Mapping[str, np.ndarray]):
@@ -65,14 +121,18 @@ class Table(Mapping[str, np.ndarray]):
 class Shard:
     """An open shard. Tables are read whole on first use; depth and features per frame."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, check: bool = True) -> None:
         self.path = Path(path)
-        try:
-            self._file = h5py.File(self.path, "r")
-        except (OSError, FileNotFoundError) as exc:
-            raise ShardError(f"{self.path}: cannot open as HDF5: {exc}") from None
+        self._file = _open_h5(self.path)
+        if check:
+            try:
+                check_open(self.path, self._file)
+            except ShardError:
+                self._file.close()
+                raise
         self._instances: Table | None = None
         self._frames: Table | None = None
+        self._attrs: dict[str, Any] | None = None
 
     def close(self) -> None:
         if self._file.id.valid:
@@ -89,41 +149,68 @@ class Shard:
         """The underlying h5py file, for anything this API does not cover."""
         return self._file
 
+    def _raw_attrs(self) -> dict[str, Any]:
+        """Root attributes decoded to Python values (JSON ones still strings), read once."""
+        if self._attrs is None:
+            out: dict[str, Any] = {}
+            try:
+                for key in self._file.attrs.keys():
+                    value = self._file.attrs[key]
+                    if isinstance(value, bytes):
+                        value = value.decode()
+                    if isinstance(value, np.generic):
+                        value = value.item()
+                    out[key] = value
+            except (*_H5_READ_ERRORS, UnicodeDecodeError) as exc:
+                raise ShardError(f"{self.path}: cannot read the root attributes: {exc}") from None
+            self._attrs = out
+        return self._attrs
+
     @property
     def attrs(self) -> dict[str, Any]:
-        """Root attributes; ``teachers`` decoded from JSON."""
-        out: dict[str, Any] = {}
-        for key, value in self._file.attrs.items():
-            if isinstance(value, bytes):
-                value = value.decode()
-            if isinstance(value, np.generic):
-                value = value.item()
-            out[key] = value
+        """Root attributes (a fresh dict); ``teachers`` decoded from JSON."""
+        out = dict(self._raw_attrs())
         if isinstance(out.get("teachers"), str):
-            out["teachers"] = json.loads(out["teachers"])
+            try:
+                out["teachers"] = json.loads(out["teachers"])
+            except ValueError as exc:
+                raise ShardError(f"{self.path}: attribute teachers is not valid JSON: {exc}") from None
         return out
+
+    def _attr(self, key: str) -> Any:
+        attrs = self._raw_attrs()
+        if key not in attrs:
+            raise ShardError(f"{self.path}: attribute {key} is missing")
+        return attrs[key]
 
     @property
     def sequence(self) -> str:
-        return str(self.attrs.get("sequence", self.path.stem))
+        return str(self._raw_attrs().get("sequence", self.path.stem))
 
     @property
     def depth_kind(self) -> DepthKind:
-        return DepthKind(self.attrs["depth_kind"])
+        value = self._attr("depth_kind")
+        try:
+            return DepthKind(value)
+        except ValueError:
+            kinds = ", ".join(k.value for k in DepthKind)
+            raise ShardError(f"{self.path}: attribute depth_kind {value!r} is not one of {kinds}") from None
 
     @property
     def norm(self) -> tuple[float, float]:
-        a = self.attrs
-        return float(a["depth_norm_low"]), float(a["depth_norm_high"])
+        try:
+            return float(self._attr("depth_norm_low")), float(self._attr("depth_norm_high"))
+        except (TypeError, ValueError):
+            raise ShardError(f"{self.path}: attributes depth_norm_low/high are not numbers") from None
+
+    def read(self, name: str, selection: Any = ()) -> np.ndarray:
+        """``name`` (e.g. ``instances/class``) read through :func:`read_dataset`."""
+        return read_dataset(self._file, name, selection)
 
     def _table(self, group: str) -> Table:
-        if group not in self._file:
+        if group not in self._file or not isinstance(self._file[group], h5py.Group):
             raise ShardError(f"{self.path}: no group '{group}'")
-        cols: dict[str, np.ndarray] = {}
-        for key, ds in self._file[group].items():
-            value = ds.asstr()[()] if h5py.check_string_dtype(ds.dtype) else ds[()]
-            cols[key] = np.asarray(value)
-        return Table(cols)
+        return Table({key: np.asarray(self.read(f"{group}/{key}")) for key in self._file[group].keys()})
 
     @property
     def instances(self) -> Table:
@@ -139,7 +226,15 @@ class Shard:
 
     @property
     def num_frames(self) -> int:
+        if "frames/frame" not in self._file:
+            raise ShardError(f"{self.path}: no dataset frames/frame")
         return int(self._file["frames/frame"].shape[0])
+
+    @property
+    def num_instances(self) -> int:
+        if "instances/frame" not in self._file:
+            raise ShardError(f"{self.path}: no dataset instances/frame")
+        return int(self._file["instances/frame"].shape[0])
 
     def instances_df(self):
         """Instances as a pandas DataFrame, with ``depth_norm`` (0 = near, 1 = far) added."""
@@ -177,38 +272,49 @@ class Shard:
         """(h, w) float32 stitched depth of frame row ``index`` (needs ``--save-depth``)."""
         if not self.has_depth:
             raise ShardError(f"{self.path}: no depth maps (the shard was written without --save-depth)")
-        return self._file["depth"][index].astype(np.float32)
+        return self.read("depth", index).astype(np.float32)
 
     @property
     def feature_names(self) -> list[str]:
         return list(self._file["features"].keys()) if "features" in self._file else []
 
     def feature_stride(self, name: str) -> float:
-        return float(self._file[f"features/{name}"].attrs["stride"])
+        try:
+            return float(self._file[f"features/{name}"].attrs["stride"])
+        except (KeyError, TypeError, ValueError, *_H5_READ_ERRORS):
+            raise ShardError(f"{self.path}: features/{name} has no readable stride attribute") from None
 
     def features(self, name: str, index: int) -> np.ndarray:
         """(C, h, w) float16 feature map ``name`` of frame row ``index``."""
         if name not in self.feature_names:
             raise ShardError(f"{self.path}: no feature '{name}' (has: {', '.join(self.feature_names) or 'none'})")
-        return self._file[f"features/{name}"][index]
+        return self.read(f"features/{name}", index)
 
     @property
     def profile(self) -> str:
         """The labelling profile: ``default`` (also every schema v1 shard) or ``deptr-mot``."""
-        return str(self.attrs.get("profile", "default"))
+        return str(self._raw_attrs().get("profile", "default"))
 
     @property
     def clip_rows(self) -> np.ndarray:
         """(C, L) int32 frame rows of every training clip (deptr-mot shards)."""
         if "clips/rows" not in self._file:
             raise ShardError(f"{self.path}: no training clips (profile {self.profile}; clips are written by --profile deptr-mot)")
-        return self._file["clips/rows"][()]
+        return self.read("clips/rows")
 
     @property
     def trainer_inputs(self) -> list[str]:
         """Names of the trainer inputs this shard holds targets for (deptr-mot), e.g. ['480x2048', 'native']."""
-        raw = self.attrs.get("trainer_inputs")
-        return list(json.loads(raw)) if isinstance(raw, str) else []
+        raw = self._raw_attrs().get("trainer_inputs")
+        if not isinstance(raw, str):
+            return []
+        try:
+            names = json.loads(raw)
+        except ValueError:
+            names = None
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise ShardError(f"{self.path}: attribute trainer_inputs is not a JSON list of names: {raw!r:.60}")
+        return names
 
     def trainer(self, name: str) -> "TrainerTargets":
         """The per-clip targets and features of trainer input ``name``."""
@@ -221,7 +327,7 @@ class Shard:
     def __repr__(self) -> str:
         return (
             f"Shard({self.path.name}: {self.num_frames} frames, {self.instances.num_rows} instances, "
-            f"depth_kind={self.attrs.get('depth_kind')}, profile={self.profile}, features={self.feature_names})"
+            f"depth_kind={self._raw_attrs().get('depth_kind')}, profile={self.profile}, features={self.feature_names})"
         )
 
 
@@ -237,20 +343,36 @@ class TrainerTargets:
     @property
     def input_hw(self) -> tuple[int, int]:
         """(height, width) of the trainer's input frames."""
-        height, width = (int(v) for v in self.group.attrs["input_hw"])
+        try:
+            height, width = (int(v) for v in self.group.attrs["input_hw"])
+        except (KeyError, TypeError, ValueError, *_H5_READ_ERRORS):
+            raise ShardError(f"{self.shard.path}: trainer/{self.name} has no readable input_hw (height, width)") from None
         return height, width
 
     @property
     def targets(self) -> Table:
-        """Columns ``clip``, ``slot``, ``instance`` (row in instances) and ``depth`` (the trainer's target)."""
+        """Columns ``clip``, ``slot``, ``instance`` (row in instances) and ``depth`` (the trainer's target).
+
+        Indices outside the clip table, the clip or the instance table are a ShardError."""
         if self._targets is None:
-            self._targets = Table({k: ds[()] for k, ds in self.group["targets"].items()})
+            where = f"trainer/{self.name}/targets"
+            if "targets" not in self.group or not isinstance(self.group["targets"], h5py.Group):
+                raise ShardError(f"{self.shard.path}: no group {where}")
+            cols = {k: read_dataset(self.group, f"targets/{k}") for k in ("clip", "slot", "instance", "depth")}
+            rows = self.shard.clip_rows
+            limits = {"clip": rows.shape[0], "slot": rows.shape[1] if rows.ndim == 2 else 0,
+                      "instance": self.shard.num_instances}
+            for key, limit in limits.items():
+                values = cols[key]
+                if values.size and (values.min() < 0 or values.max() >= limit):
+                    raise ShardError(f"{self.shard.path}: {where}/{key} holds values outside 0..{limit - 1}")
+            self._targets = Table(cols)
         return self._targets
 
     @property
     def mask_area(self) -> np.ndarray:
         """(N,) int32 full-frame mask pixels of every instance at this input."""
-        return self.group["mask_area"][()]
+        return read_dataset(self.group, "mask_area")
 
     def clip_targets(self, clip: int) -> Table:
         """The target rows of clip ``clip``, in (slot, instance) order."""
@@ -269,7 +391,7 @@ class TrainerTargets:
                 f"{self.shard.path}: trainer input {self.name} has no {kind} feature {name!r} "
                 f"(has: {', '.join(self.feature_names(kind)) or 'none'})"
             )
-        return self.group[f"{kind}/{name}"][row]
+        return read_dataset(self.group, f"{kind}/{name}", row)
 
     def __repr__(self) -> str:
         return f"TrainerTargets({self.name}: input {self.input_hw}, {self.targets.num_rows} targets)"
@@ -304,6 +426,14 @@ def image_size(attrs: Mapping[str, Any], path: str | Path) -> tuple[int, int]:
     return int(size[0]), int(size[1])
 
 
-def open_shard(path: str | Path) -> Shard:
-    """Open a shard for reading (see schemas/shard_v2.md for the layout; v1 shards read the same)."""
-    return Shard(Path(path))
+def open_shard(path: str | Path, check: bool = True) -> Shard:
+    """Open a shard for reading (see schemas/shard_v2.md for the layout; v1 shards read the same).
+
+    With ``check`` (the default, and what every labelgen consumer uses) the file's structure is
+    checked first (:func:`labelgen.shard.validate.structure_errors`: reads attributes, shapes and
+    the frame offsets, a few milliseconds); any problem is one ShardError naming the file and the
+    problem. ``check=False`` skips it (for repairing a broken file with ``shard.h5``); the reads
+    still raise ShardError, not KeyError or OSError. Values are not range-checked on open: that
+    is ``labelgen validate`` (``--deep`` for every chunk).
+    """
+    return Shard(Path(path), check=check)

@@ -324,7 +324,7 @@ def coord_shard(tmp_path_factory):
             "window_scale": np.ones(frames), "window_shift": np.zeros(frames),
             "image_size": np.asarray(COORD_SIZE, np.int64),
             "teachers": {"depth": {"name": "test", "stand_in": True, "options": {}}},
-            "labelgen_version": "0.1.0", "config_hash": "test", "source": str(seq_dir),
+            "labelgen_version": "0.1.0", "config_hash": "test", "input_fingerprint": "{\"version\": 1}", "source": str(seq_dir),
         }
         return writer.finish(attrs, DepthKind.METRIC, (5.0, 40.0))
 
