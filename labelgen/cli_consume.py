@@ -28,6 +28,29 @@ def _shard_paths(inputs: tuple[Path, ...]) -> list[Path]:
     return paths
 
 
+def _check_boxes(shard, row: int) -> None:
+    """Refuse to draw boxes a corrupt shard holds (non-finite, or far beyond the image: matplotlib
+    fails on those with an internal error)."""
+    import numpy as np
+
+    from labelgen.shard.reader import image_size
+
+    if not 0 <= row < shard.num_frames:
+        return  # plot_frame says so
+    width, height = image_size(shard.attrs, shard.path)
+    box = np.asarray(shard.frame_instances(row)["box"], np.float64).reshape(-1, 4)
+    bad = ~np.all(np.isfinite(box), axis=1)
+    with np.errstate(invalid="ignore"):
+        bad |= (box[:, 0] < -1) | (box[:, 1] < -1) | (box[:, 2] < 0) | (box[:, 3] < 0)
+        bad |= (box[:, 0] + box[:, 2] > width + 1) | (box[:, 1] + box[:, 3] > height + 1)
+    if bad.any():
+        frame = int(shard.frames["frame"][row])
+        raise ShardError(
+            f"{shard.path}: frame {frame}: {int(bad.sum())} of {len(box)} boxes in instances/box are not finite or "
+            f"lie beyond the {width}x{height} image (`labelgen validate` reports it)"
+        )
+
+
 @click.command("export-coco")
 @click.argument("shards", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
 @click.option("--out", "out_file", required=True, type=click.Path(dir_okay=False, path_type=Path),
@@ -74,8 +97,99 @@ def preview_command(shard: Path, frame: int | None, out_file: Path, image_root: 
                 numbers = sh.frames["frame"]
                 has = f"frames {int(numbers.min())}..{int(numbers.max())}" if numbers.size else "no frames"
                 raise ShardError(f"{shard}: no frame {frame} (the shard has {has})") from None
+        _check_boxes(sh, row)
         fig = plot_frame(sh, row, image_root=image_root)
     with atomic_write(out_file) as partial:
         fig.savefig(partial, dpi=dpi, format="png")
     width, height = (int(v) for v in fig.get_size_inches() * dpi)  # what Agg renders: truncated
     click.echo(f"wrote {out_file} ({width}x{height} px)")
+
+
+class _QACommand(click.Command):
+    """``labelgen qa --help`` lists every metric a --fail-on rule can name (imported only for the help)."""
+
+    def format_epilog(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        from labelgen.qa import metrics_help
+
+        formatter.write_paragraph()
+        formatter.write("Metrics (for --fail-on; each is computed per sequence and per dataset, pooled):\n")
+        formatter.write(metrics_help() + "\n")
+        formatter.write_paragraph()
+        formatter.write("Exit status: 0 every rule holds (or none given); 1 a --fail-on rule is broken (each one is\n"
+                        "printed with its value and sequence); 2 bad input: a missing file, a file that is not a\n"
+                        "shard, a bad --fail-on rule (one 'error:' line).\n")
+
+
+def _qa_inputs(inputs: tuple[Path, ...]) -> list[Path]:
+    """Shard files, a folder standing for its ``*.h5`` files; a missing path is one ShardError line."""
+    paths: list[Path] = []
+    for item in inputs:
+        if item.is_dir():
+            found = sorted(item.glob("*.h5"))
+            if not found:
+                raise ShardError(f"{item}: folder holds no *.h5 shard")
+            paths += found
+        elif item.exists():
+            paths.append(item)
+        else:
+            raise ShardError(f"{item}: no such file")
+    return paths
+
+
+@click.command("qa", cls=_QACommand)
+@click.argument("shards", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path),
+              help="Report folder: report.html (self-contained, opens from disk) and summary.json.")
+@click.option("--fail-on", "fail_on", default=None, metavar="RULES",
+              help='Comma-separated rules METRIC>VALUE (or >=, <, <=), e.g. "empty_mask_rate>0.05,boundary_jump_p95>0.1": '
+                   "exit 1 if any sequence or dataset breaks one.")
+@click.option("--image-root", type=click.Path(path_type=Path), default=None,
+              help="Split folder containing <sequence>/ for the outlier thumbnails (default: each shard's source folder).")
+@click.option("--thumbnails", type=click.IntRange(min=0, max=20), default=20, show_default=True,
+              help="Outliers per criterion drawn as a crop of their frame (0: none; no image is read).")
+@click.option("--feature-frames", type=click.IntRange(min=0), default=8, show_default=True,
+              help="Frames per shard whose stored feature maps are read for norms and NaN/Inf counts.")
+def qa_command(shards: tuple[Path, ...], out_dir: Path, fail_on: str | None, image_root: Path | None, thumbnails: int,
+               feature_frames: int) -> None:
+    """Check the labels in SHARDS (files or folders of *.h5) before training on them.
+
+    Writes REPORT_DIR/report.html and summary.json: per dataset and per sequence, coverage
+    (flag rates, labels without depth, stand-in teachers), temporal consistency of each track's
+    label, window seams (deptr-mot: spread across clips), geometry sanity (lower boxes nearer),
+    mask quality, outliers with thumbnails and their (sequence, frame, track) for `labelgen
+    preview`, and feature-map norms. Streams over the shards, reading their instance tables.
+    """
+    import sys
+
+    from labelgen.errors import ConfigError
+    from labelgen.qa import METRICS, parse_rules, run_qa
+
+    rules = parse_rules(fail_on)  # a bad rule is an error before any shard is read
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError(f"--out {out_dir}: is a file, not a folder")
+    if image_root is not None and not image_root.is_dir():
+        raise ConfigError(f"--image-root {image_root}: no such folder")
+    paths = _qa_inputs(shards)
+    result = run_qa(paths, out_dir, rules, image_root=image_root, thumbnails=thumbnails, feature_frames=feature_frames)
+    sequences = sum(len(d.sequences) for d in result.datasets)
+    instances = sum(d.instances for d in result.datasets)
+    click.echo(f"qa: {len(result.datasets)} dataset(s), {sequences} sequence(s), {instances:,} instances "
+               f"in {result.seconds:.1f} s -> {result.report}, {result.summary}")
+    columns = ("instances", "empty_mask_rate", "no_depth_rate", "temporal_change_p95", "track_change_ratio",
+               "boundary_jump_ratio", "clip_spread_p95", "geometry_corr_median", "mask_fill_median")
+    width = max([len(q.sequence) for d in result.datasets for q in d.sequences] + [8])
+    click.echo(f"{'sequence':<{width}} " + " ".join(f"{METRICS[c].short:>{max(len(METRICS[c].short), 9)}}" for c in columns))
+    for d in result.datasets:
+        for name, values in [(q.sequence, q.metrics) for q in d.sequences] + ([(f"[{d.name}]", d.metrics)] if len(d.sequences) > 1 else []):
+            click.echo(f"{name:<{width}} " + " ".join(
+                f"{METRICS[c].format(values.get(c)):>{max(len(METRICS[c].short), 9)}}" for c in columns))
+    for violation in result.violations:
+        click.secho(violation.line(), fg="red")
+    for res in result.rules:
+        if not res.checked:
+            click.secho(f"rule {res.rule}: not checked, no sequence has a value for {res.rule.metric}", fg="yellow")
+    if result.verdict == "fail":
+        broken = sum(not r.passed for r in result.rules)
+        click.secho(f"verdict: FAIL ({broken} of {len(result.rules)} rule(s) broken)", fg="red", bold=True)
+        sys.exit(1)
+    click.secho(f"verdict: {'PASS' if result.verdict == 'pass' else 'no --fail-on rules given'}", fg="green")

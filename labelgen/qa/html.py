@@ -1,0 +1,339 @@
+"""The self-contained HTML report: standard library only (html.escape and string building),
+figures and thumbnails embedded as base64 PNG, one file that opens from disk."""
+
+from __future__ import annotations
+
+import base64
+import shlex
+from html import escape
+from typing import Iterable
+
+from labelgen.qa.aggregate import DatasetQA, RuleResult
+from labelgen.qa.metrics import CRITERIA, GEOMETRY_WEAK, METRICS, SequenceQA
+
+THUMBS_SHOWN = 8  # outlier cards shown per criterion; the rest (and a table of all) fold out
+
+CSS = """
+* { box-sizing: border-box; }
+body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, "DejaVu Sans", sans-serif; font-size: 15px;
+       color: #1d2330; background: #f3f5f8; margin: 0; line-height: 1.45; }
+main { max-width: 1220px; margin: 0 auto; padding: 0 24px 48px; }
+header.top { background: #1d2330; color: #fff; padding: 22px 0 18px; margin-bottom: 22px; }
+header.top .inner { max-width: 1220px; margin: 0 auto; padding: 0 24px; display: flex; align-items: center; gap: 22px; }
+header.top h1 { font-size: 26px; margin: 0 0 4px; font-weight: 650; letter-spacing: 0.2px; }
+header.top .meta { color: #b8c1d1; font-size: 13.5px; }
+.verdict { font-size: 24px; font-weight: 800; padding: 10px 22px; border-radius: 8px; letter-spacing: 1px; white-space: nowrap; }
+.verdict.pass { background: #1e9e5a; } .verdict.fail { background: #d63a3a; } .verdict.none { background: #6b7487; font-size: 18px; }
+section, .card { background: #fff; border-radius: 10px; box-shadow: 0 1px 3px rgba(20,30,50,.12); padding: 18px 22px; margin: 0 0 18px; }
+h2 { font-size: 21px; margin: 6px 0 12px; border-bottom: 2px solid #e3e7ee; padding-bottom: 6px; }
+h2 small, h3 small { color: #6b7487; font-weight: 400; font-size: 14px; }
+h3 { font-size: 17px; margin: 22px 0 8px; color: #25324a; }
+.cards { display: grid; grid-template-columns: repeat(auto-fill, minmax(165px, 1fr)); gap: 10px; margin: 8px 0 6px; }
+.kpi { background: #f6f8fb; border: 1px solid #e3e7ee; border-radius: 8px; padding: 9px 12px; }
+.kpi .v { font-size: 21px; font-weight: 700; font-variant-numeric: tabular-nums; }
+.kpi .l { font-size: 12.5px; color: #5b6577; }
+.kpi.bad { background: #fdeaea; border-color: #f1a7a7; } .kpi.bad .v { color: #b82424; }
+table { border-collapse: collapse; width: 100%; font-size: 13.5px; margin: 6px 0 10px; }
+th, td { padding: 5px 9px; border-bottom: 1px solid #e8ebf0; text-align: left; vertical-align: top; }
+th { background: #eef1f6; font-weight: 600; font-size: 12.5px; color: #3a4558; position: sticky; top: 0; }
+td.n, th.n { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
+tr.pooled td { font-weight: 600; background: #f7f9fc; }
+td.bad { background: #fdeaea; color: #b82424; font-weight: 700; }
+.tag { display: inline-block; font-size: 11px; font-weight: 700; padding: 1px 6px; border-radius: 4px; margin-left: 4px; }
+.tag.standin { background: #ffe3c2; color: #9a4a00; } .tag.ok { background: #d9f2e3; color: #17653c; }
+.tag.fail { background: #fbd5d5; color: #a11d1d; } .tag.na { background: #e6e9ef; color: #545d6e; }
+img.fig { width: 100%; max-width: 1150px; display: block; margin: 6px 0; }
+.note { color: #4a5365; background: #f6f8fb; border-left: 4px solid #9fb1cc; padding: 7px 12px; margin: 8px 0; font-size: 14px; }
+.warn { border-left-color: #e59a3c; background: #fff6ea; }
+.grid { display: flex; flex-wrap: wrap; gap: 10px; }
+.thumb { width: 128px; background: #f6f8fb; border: 1px solid #e3e7ee; border-radius: 6px; padding: 5px; font-size: 11.5px;
+         text-align: center; line-height: 1.3; }
+.thumb img { max-width: 100%; height: 120px; object-fit: contain; display: block; margin: 0 auto 3px; background: #20242c; }
+h4 { font-size: 14.5px; margin: 14px 0 6px; color: #25324a; } h4 small { color: #6b7487; font-weight: 400; }
+.thumb .noimg { height: 120px; display: flex; align-items: center; justify-content: center; color: #8a93a3; font-size: 11.5px;
+                text-align: center; background: #eceff4; border-radius: 4px; margin-bottom: 4px; }
+.thumb code { font-size: 10.5px; word-break: break-all; color: #44506a; }
+code { background: #eef1f6; padding: 1px 4px; border-radius: 3px; font-size: 12.5px; }
+nav a { margin-right: 14px; color: #2a5db0; text-decoration: none; } nav a:hover { text-decoration: underline; }
+ul.viol { margin: 6px 0; padding-left: 20px; } ul.viol li { color: #a11d1d; margin: 2px 0; }
+details summary { cursor: pointer; color: #2a5db0; margin: 6px 0; }
+"""
+
+
+def _img(data: bytes, alt: str, cls: str = "fig") -> str:
+    return f'<img class="{cls}" alt="{escape(alt)}" src="data:image/png;base64,{base64.b64encode(data).decode("ascii")}">'
+
+
+def _fmt(metric: str, value: float | None) -> str:
+    return escape(METRICS[metric].format(value))
+
+
+class _Broken:
+    """Which (scope, name, metric) a rule broke, for red cells."""
+
+    def __init__(self, results: list[RuleResult]) -> None:
+        self._set = {(v.scope, v.name, v.rule.metric) for r in results for v in r.violations}
+
+    def __call__(self, scope: str, name: str, metric: str) -> bool:
+        return (scope, name, metric) in self._set
+
+
+def _table(headers: list[tuple[str, bool]], rows: Iterable[str]) -> str:
+    """``headers``: (text, numeric); a metric name as text becomes its short label, the name in a tooltip."""
+    head = ""
+    for h, num in headers:
+        cls = ' class="n"' if num else ""
+        if h in METRICS:
+            head += f'<th{cls} title="{escape(h)}: {escape(METRICS[h].how)}">{escape(METRICS[h].short)}</th>'
+        else:
+            head += f"<th{cls}>{escape(h)}</th>"
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table>"
+
+
+def _metric_rows(ds: DatasetQA, metrics: list[str], broken: _Broken, lead: list[str], lead_of) -> list[str]:
+    """A pooled dataset row, then one row per sequence: the lead cells, then each metric."""
+    rows = []
+    pooled = [("dataset", ds.name, ds.metrics, "pooled", lead_of(None))] if len(ds.sequences) > 1 else []
+    for scope, name, values, cls, extra in pooled + [
+        ("sequence", q.sequence, q.metrics, "", lead_of(q)) for q in ds.sequences
+    ]:
+        cells = "".join(extra)
+        for m in metrics:
+            bad = " bad" if broken(scope, name, m) else ""
+            cells += f'<td class="n{bad}">{_fmt(m, values.get(m))}</td>'
+        rows.append(f'<tr class="{cls}">{cells}</tr>')
+    return rows
+
+
+def _teacher_cell(q: SequenceQA | None, ds: DatasetQA, role: str) -> str:
+    if q is None:
+        names = sorted({(s.teachers.get(role, {}).get("name", "?"), bool(s.teachers.get(role, {}).get("stand_in")))
+                        for s in ds.sequences})
+        return "<td>" + ", ".join(escape(n) + (' <span class="tag standin">STAND-IN</span>' if si else "") for n, si in names) + "</td>"
+    t = q.teachers.get(role)
+    if t is None:
+        return "<td>(not recorded)</td>"
+    opts = ",".join(f"{k}={v}" for k, v in t.get("options", {}).items() if v is not None)
+    tag = ' <span class="tag standin">STAND-IN</span>' if t.get("stand_in") else ""
+    title = f' title="{escape(opts)}"' if opts else ""
+    return f"<td{title}>{escape(t['name'])}{tag}</td>"
+
+
+def _kpis(ds: DatasetQA, broken: _Broken) -> str:
+    keys = ["instances", "frames", "empty_mask_rate", "no_depth_rate", "temporal_change_p95", "track_change_ratio",
+            "boundary_jump_ratio" if "deptr-mot" not in ds.profiles else "clip_spread_p95", "geometry_corr_median",
+            "mask_fill_median", "mean_median_gap_p95"]
+    out = []
+    for k in keys:
+        bad = " bad" if broken("dataset", ds.name, k) else ""
+        out.append(f'<div class="kpi{bad}"><div class="v">{_fmt(k, ds.metrics.get(k))}</div>'
+                   f'<div class="l" title="{escape(METRICS[k].how)}">{escape(METRICS[k].description)}<br><code>{k}</code></div></div>')
+    return f'<div class="cards">{"".join(out)}</div>'
+
+
+def _outliers(ds: DatasetQA, thumbs: dict[tuple, tuple[bytes | None, str]]) -> str:
+    parts = []
+    for name, (title, what, _) in CRITERIA.items():
+        records = ds.outliers[name].items()
+        if not records:
+            continue
+        cards, rows = [], []
+        for i, r in enumerate(records):
+            data, why = thumbs.get((ds.name, name, i), (None, "no thumbnail"))
+            value = f"{r['value']:.4g}" if r["value"] is not None else "n/a"
+            where = f"{r['sequence']} · f{r['frame']} · #{r['track']}"
+            cmd = f"labelgen preview {shlex.quote(r['shard'])} --frame {r['frame']} --out preview.png"
+            pic = _img(data, where, "") if data else f'<div class="noimg">{escape(why)}</div>'
+            cards.append(f'<div class="thumb" title="{escape(r["detail"])}">{pic}<b>{escape(where)}</b><br>{escape(value)}</div>')
+            rows.append(f"<tr><td class='n'>{i + 1}</td><td>{escape(r['sequence'])}</td><td class='n'>{r['frame']}</td>"
+                        f"<td class='n'>{r['track']}</td><td class='n'>{r['class']}</td><td class='n'>{escape(value)}</td>"
+                        f"<td>{escape(r['detail'])}</td><td><code>{escape(cmd)}</code></td></tr>")
+        shown = cards[:THUMBS_SHOWN]
+        more = cards[THUMBS_SHOWN:]
+        table = _table([("#", True), ("sequence", False), ("frame", True), ("track", True), ("class", True), ("value", True),
+                        ("detail", False), ("draw it", False)], rows)
+        parts.append(
+            f"<h4>{escape(title)} <small>({escape(what)})</small></h4><div class='grid'>{''.join(shown)}</div>"
+            f"<details><summary>all {len(records)} with their (sequence, frame, track) and preview commands</summary>"
+            f"<div class='grid'>{''.join(more)}</div>{table}</details>"
+        )
+    return "".join(parts) or '<p class="note">No outliers: the tables hold no instances to rank.</p>'
+
+
+def _dataset_section(ds: DatasetQA, k: int, figures: dict[str, bytes | None], thumbs, broken: _Broken) -> str:
+    deptr = "deptr-mot" in ds.profiles
+    h = [f'<section id="ds{k}"><h2>{escape(ds.name)} <small>{len(ds.sequences)} sequence(s) · profile '
+         f'{escape(", ".join(sorted(ds.profiles)))} · depth kind {escape(", ".join(sorted(ds.kinds)))}</small></h2>',
+         _kpis(ds, broken)]
+
+    def lead(q):
+        if q is None:
+            return [f"<td>all {len(ds.sequences)} (pooled)</td>", f'<td class="n">{sum(s.tracks for s in ds.sequences):,}</td>']
+        return [f'<td title="{escape(q.path)}">{escape(q.sequence)}</td>', f'<td class="n">{q.tracks:,}</td>']
+
+    # coverage
+    cov = ["frames", "instances", "instances_per_frame", "empty_mask_rate", "fallback_rate", "clipped_rate",
+           "no_depth_rate", "stand_in_teachers"]
+
+    def cov_lead(q):
+        return lead(q) + [_teacher_cell(q, ds, "depth"), _teacher_cell(q, ds, "segmenter")]
+
+    h.append("<h3>Coverage</h3>")
+    h.append(_table([("sequence", False), ("tracks", True), ("depth", False), ("segmenter", False)] +
+                    [(m, True) for m in cov], _metric_rows(ds, cov, broken, [], cov_lead)))
+    # temporal
+    h.append("<h3>Temporal consistency <small>frame-to-frame change of each track's normalised label</small></h3>")
+    if figures.get("temporal"):
+        h.append(_img(figures["temporal"], "temporal consistency"))
+    tmp = ["temporal_change_mean", "temporal_change_p95", "track_change_max", "track_change_ratio"]
+
+    def tmp_lead(q):
+        base = lead(q)
+        if q is None:
+            tracks = ds.worst_tracks.items()
+            worst = f"{tracks[0]['sequence']} #{tracks[0]['track']}" if tracks else "-"
+        else:
+            worst = f"#{q.worst_tracks[0]['track']} ({q.worst_tracks[0]['steps']} steps)" if q.worst_tracks else "-"
+        return base + [f"<td>{escape(worst)}</td>"]
+
+    h.append(_table([("sequence", False), ("tracks", True), ("jitteriest track", False)] + [(m, True) for m in tmp],
+                    _metric_rows(ds, tmp, broken, [], tmp_lead)))
+    # seams
+    h.append("<h3>Window seams</h3>")
+    for note in sorted({n for q in ds.sequences for n in q.notes if n.startswith(("deptr-mot", "window seams"))}):
+        h.append(f'<p class="note">{escape(note)}</p>')
+    if figures.get("seams"):
+        h.append(_img(figures["seams"], "window seams"))
+    seam = ["clip_spread_p95"] if deptr and ds.profiles == {"deptr-mot"} else \
+        ["boundary_jump_mean", "boundary_jump_p95", "boundary_jump_ratio", "window_scale_min"] + (["clip_spread_p95"] if deptr else [])
+
+    def seam_lead(q):
+        if q is None:
+            return lead(q) + ["<td></td>"]
+        w = q.windows
+        text = f"{w['windows']} windows, {w['boundaries']} boundaries" if w else ("clips" if q.profile == "deptr-mot" else "-")
+        return lead(q) + [f"<td>{escape(text)}</td>"]
+
+    h.append(_table([("sequence", False), ("tracks", True), ("windows", False)] + [(m, True) for m in seam],
+                    _metric_rows(ds, seam, broken, [], seam_lead)))
+    # geometry
+    h.append("<h3>Geometry sanity <small>ground-level scenes: lower in the image is nearer</small></h3>")
+    if figures.get("geometry"):
+        h.append(_img(figures["geometry"], "geometry"))
+    weak = [q for q in ds.sequences if q.metrics.get("geometry_corr_median") is not None
+            and q.metrics["geometry_corr_median"] < GEOMETRY_WEAK]
+    if weak:
+        h.append(f'<p class="note warn"><b>Weak geometry</b> (median per-frame correlation below {GEOMETRY_WEAK}): '
+                 + ", ".join(f"{escape(q.sequence)} ({q.metrics['geometry_corr_median']:+.2f})" for q in weak)
+                 + ". Expected for top-down or non-ground scenes; otherwise the depth teacher is suspect.</p>")
+    geo = ["geometry_corr_median", "geometry_negative_rate"]
+
+    def geo_lead(q):
+        if q is None:
+            return lead(q) + ["<td></td>"]
+        frames = ", ".join(f"{f['frame']} ({f['corr']:+.2f})" for f in q.worst_frames[:4]) or "-"
+        return lead(q) + [f"<td>{escape(frames)}</td>"]
+
+    h.append(_table([("sequence", False), ("tracks", True), ("weakest frames (corr)", False)] + [(m, True) for m in geo],
+                    _metric_rows(ds, geo, broken, [], geo_lead)))
+    # masks
+    h.append("<h3>Mask quality</h3>")
+    if figures.get("masks"):
+        h.append(_img(figures["masks"], "mask quality"))
+    h.append('<p class="note">The shard stores the depth mean and median over the <i>mask</i> '
+             "(<code>depth</code>, <code>depth_median</code>), not the box median, so \"where the mask mattered\" is "
+             "measured by the mean-median gap over the mask: large when the mask's pixels hold two depths.</p>")
+    cls_rows = []
+    for r in ds.per_class():
+        cells = [str(r["class"]), str(r["instances"]), str(r["with_mask"])] + [
+            "n/a" if r[k] is None else (f"{100 * r[k]:.1f}%" if k == "empty_mask_rate" else f"{r[k]:.3f}")
+            for k in ("empty_mask_rate", "fill_p05", "fill_median", "fill_p95")]
+        cls_rows.append("<tr>" + "".join(f'<td class="n">{escape(c)}</td>' for c in cells) + "</tr>")
+    h.append(_table([("class", True), ("instances", True), ("with a mask", True), ("empty mask", True), ("fill p05", True),
+                     ("fill median", True), ("fill p95", True)], cls_rows))
+    mask = ["mask_fill_median", "mask_fill_p05", "mean_median_gap_p95"]
+    h.append(_table([("sequence", False), ("tracks", True)] + [(m, True) for m in mask],
+                    _metric_rows(ds, mask, broken, [], lead)))
+    # outliers
+    h.append("<h3>Outliers <small>the worst instances by each criterion; <code>labelgen preview</code> draws their frame</small></h3>")
+    h.append(_outliers(ds, thumbs))
+    # features
+    h.append("<h3>Feature maps</h3>")
+    feats = ds.features_table()
+    if feats:
+        rows = []
+        for f in feats:
+            bad = ' class="n bad"' if f["nan"] or f["inf"] else ' class="n"'
+            cells = [f"<td>{escape(f['layer'])}</td>", f'<td class="n">{f["shards"]}</td>', f'<td class="n">{f["frames_read"]}</td>']
+            cells += [f'<td class="n">{"n/a" if f[k] is None else f"{f[k]:.4g}"}</td>' for k in ("norm_mean", "norm_min", "norm_max")]
+            cells += [f"<td{bad}>{f['nan']}</td>", f"<td{bad}>{f['inf']}</td>"]
+            rows.append("<tr>" + "".join(cells) + "</tr>")
+        h.append(_table([("layer", False), ("shards", True), ("frames read", True), ("mean cell norm", True),
+                         ("min (frame)", True), ("max (frame)", True), ("NaN", True), ("Inf", True)], rows))
+    else:
+        h.append('<p class="note">No feature maps stored in these shards.</p>')
+    h.append("</section>")
+    return "\n".join(h)
+
+
+def build_html(datasets: list[DatasetQA], results: list[RuleResult], figures: dict[str, dict[str, bytes | None]],
+               thumbs: dict[tuple, tuple[bytes | None, str]], *, verdict: str, meta: dict) -> str:
+    broken = _Broken(results)
+    n_seq = sum(len(d.sequences) for d in datasets)
+    frames = sum(d.frames for d in datasets)
+    instances = sum(d.instances for d in datasets)
+    label = {"pass": "PASS", "fail": "FAIL", "none": "NO RULES"}[verdict]
+    out = [
+        "<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
+        '<meta name="viewport" content="width=device-width, initial-scale=1">',
+        f"<title>labelgen QA: {escape(label)} ({n_seq} sequences)</title><style>{CSS}</style></head><body>",
+        '<header class="top"><div class="inner">', f'<div class="verdict {verdict}">{escape(label)}</div>',
+        "<div><h1>labelgen label QA</h1>",
+        f'<div class="meta">{len(datasets)} dataset(s) · {n_seq} sequence(s) · {frames:,} frames · {instances:,} instances'
+        f' · labelgen {escape(meta["version"])} · {escape(meta["generated"])}</div></div></div></header><main>',
+    ]
+    sec = ['<section id="verdict"><h2>Verdict</h2>']
+    if results:
+        rows = []
+        for r in results:
+            tag = '<span class="tag ok">PASS</span>' if r.passed else '<span class="tag fail">FAIL</span>'
+            if not r.checked:
+                tag = '<span class="tag na">N/A</span>'
+            worst = _fmt(r.rule.metric, r.worst)
+            rows.append(f"<tr><td><code>{escape(str(r.rule))}</code></td><td>{tag}</td><td class='n'>{r.checked}</td>"
+                        f"<td class='n'>{len(r.violations)}</td><td class='n'>{worst}</td><td>{escape(r.worst_where)}</td>"
+                        f"<td>{escape(METRICS[r.rule.metric].description)}</td></tr>")
+        sec.append(_table([("rule (--fail-on)", False), ("result", False), ("checked", True), ("broken in", True),
+                           ("worst value", True), ("where", False), ("metric", False)], rows))
+        violations = [v for r in results for v in r.violations]
+        if violations:
+            items = "".join(f"<li>{escape(v.line())}</li>" for v in violations[:100])
+            more = f"<li>... and {len(violations) - 100} more (summary.json lists all)</li>" if len(violations) > 100 else ""
+            sec.append(f'<ul class="viol">{items}{more}</ul>')
+        for r in results:
+            if not r.checked:
+                sec.append(f'<p class="note warn">Rule <code>{escape(str(r.rule))}</code> could not be checked: no sequence has '
+                           f"a value for {escape(r.rule.metric)} (e.g. window seams in deptr-mot shards).</p>")
+    else:
+        sec.append('<p class="note">No <code>--fail-on</code> rules were given: the report describes the labels and '
+                   "gates nothing. Example: <code>--fail-on \"empty_mask_rate&gt;0.05,boundary_jump_ratio&gt;3\"</code>.</p>")
+    stand = sorted({f"{role} {q.teachers[role]['name']}" for d in datasets for q in d.sequences for role in q.stand_ins})
+    if stand:
+        sec.append(f'<p class="note warn"><b>Stand-in teachers in use:</b> {escape(", ".join(stand))}: CPU stand-ins, not '
+                   "the paper's models (fine for a smoke test, not as training supervision); the coverage tables mark "
+                   "them per sequence.</p>")
+    nav = " ".join(f'<a href="#ds{k}">{escape(d.name)}</a>' for k, d in enumerate(datasets))
+    sec.append(f'<nav>Datasets: {nav} <a href="#metrics">metric definitions</a></nav></section>')
+    out += sec
+    for k, ds in enumerate(datasets):
+        out.append(_dataset_section(ds, k, figures.get(ds.name, {}), thumbs, broken))
+    rows = [f"<tr><td><code>{escape(m.name)}</code></td><td>{escape(m.section)}</td><td>{escape(m.description)}</td>"
+            f"<td>{escape(m.how)}</td><td>{escape(m.dataset)}</td></tr>" for m in METRICS.values()]
+    out.append('<section id="metrics"><h2>Metric definitions <small>usable in --fail-on "NAME&gt;VALUE,..."; '
+               "evaluated on every sequence and every dataset (pooled)</small></h2>"
+               + _table([("name", False), ("section", False), ("meaning", False), ("how it is computed", False),
+                        ("dataset value", False)], rows)
+               + "</section>")
+    out.append(f'<p style="color:#6b7487;font-size:12.5px">Shards: {escape(", ".join(meta["shards"][:20]))}'
+               f'{" ..." if len(meta["shards"]) > 20 else ""}</p></main></body></html>')
+    return "\n".join(out)
