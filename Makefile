@@ -3,8 +3,11 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 # The CPU wheel by default; users with CUDA pass e.g. TORCH_SPEC="torch==2.13.0 --index-url <their CUDA index>".
-TORCH_SPEC ?= torch==2.13.0
-DATASET ?= ../shared/data/MOT17-mini
+# The set-up records it in $(VENV)/.torch-spec: a different TORCH_SPEC later replaces the installed torch.
+DEFAULT_TORCH_SPEC := torch==2.13.0
+TORCH_SPEC ?= $(DEFAULT_TORCH_SPEC)
+TORCH_STAMP := $(VENV)/.torch-spec
+DATASET ?= tests/data/MOT17-mini
 OUT ?= out/labels
 DEPTH ?= groundplane
 SEGMENTER ?= occluder
@@ -13,7 +16,7 @@ STRIDE ?= 4
 LABEL_ARGS ?=
 PYTEST_ARGS ?=
 
-.PHONY: install test test-fast demo labels bench gpu-check clean help
+.PHONY: install test test-fast demo labels bench gpu-check clean help FORCE
 
 help:
 	@echo "make demo     synthetic sequence -> shards -> soft-label error table (sets up .venv first)"
@@ -23,10 +26,20 @@ help:
 	@echo "make gpu-check  real teachers in fp16 on a CUDA GPU: frames/s and peak memory"
 	@echo "make clean    remove build outputs and demo shards (keeps .venv)"
 
-$(BIN)/labelgen: pyproject.toml
+# Rewritten only when TORCH_SPEC differs from what it holds, so that only a changed spec makes it newer
+# than $(BIN)/labelgen. A venv set up before the stamp existed had the default spec: it is recorded
+# with the venv's own date, so the default reinstalls nothing and any other spec replaces torch.
+$(TORCH_STAMP): FORCE
+	@mkdir -p $(VENV)
+	@if [ ! -f $@ ] && [ -f $(BIN)/labelgen ]; then echo '$(DEFAULT_TORCH_SPEC)' > $@; touch -r $(BIN)/labelgen $@; fi
+	@if [ "$$(cat $@ 2>/dev/null)" != '$(TORCH_SPEC)' ]; then echo 'TORCH_SPEC is now: $(TORCH_SPEC)'; echo '$(TORCH_SPEC)' > $@; fi
+
+$(BIN)/labelgen: pyproject.toml $(TORCH_STAMP)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	# torch first and pinned, so nothing later pulls a multi-GB CUDA build by accident
+	# torch first and pinned, so nothing later pulls a multi-GB CUDA build by accident; a changed
+	# TORCH_SPEC uninstalls the old torch first (pip would keep a CPU 2.13.0 for a CUDA 2.13.0 spec)
+	$(if $(filter $(TORCH_STAMP),$?),$(BIN)/python -m pip uninstall -q -y torch 2>/dev/null || true)
 	$(BIN)/python -m pip install -q $(TORCH_SPEC)
 	$(BIN)/python -m pip install -q -e ".[dev]"
 	touch $(BIN)/labelgen
@@ -53,5 +66,5 @@ gpu-check: install
 	$(BIN)/python benchmarks/gpu_check.py
 
 clean:
-	rm -rf build *.egg-info demo_out out .pytest_cache
+	rm -rf build *.egg-info demo_out out .pytest_cache .hypothesis
 	find . -name __pycache__ -not -path "./$(VENV)/*" -prune -exec rm -rf {} +

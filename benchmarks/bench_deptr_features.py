@@ -21,7 +21,7 @@ import torch
 from labelgen.pipeline import RunConfig, run_dataset
 from teachers.vda.model import VideoDepthAnything
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "MOT17-mini"
+DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "MOT17-mini"
 
 
 def stored_bytes(group: h5py.Group, kind: str) -> dict[str, int]:

@@ -10,22 +10,65 @@ from pathlib import Path
 import click
 
 from labelgen import __version__
-from labelgen.cli_consume import export_coco_command, preview_command
+from labelgen.cli_consume import export_coco_command, preview_command, qa_command
 from labelgen.errors import LabelgenError
 
 log = logging.getLogger("labelgen")
 
 
+#: Exit statuses (documented in ``labelgen --help`` and the README, "Exit codes").
+EXIT_FAILED = 1  # run: a sequence failed; validate: a shard is invalid
+EXIT_USAGE = 2  # a bad option or command line, a configuration or data error, an unreadable file
+EXIT_STORAGE = 3  # output storage failed: disk full, quota exceeded, file size limit
+# 128 + signal when stopped by SIGINT (130), SIGTERM (143) or SIGHUP (129).
+
+_EXIT_CODES_EPILOG = """\b
+Exit codes:
+  0    success
+  1    run: a sequence failed (the others were done); validate: a shard is invalid
+  2    usage, configuration or data error (one line naming the option or file)
+  3    output storage failed: disk full, quota exceeded or file size limit; the run stops
+       there (every later shard would fail the same way) and removes its temp file
+  129  stopped by SIGHUP, 130 by SIGINT (Ctrl-C), 143 by SIGTERM: the shard being written
+       is discarded (nothing half-written is left under a shard's name), finished shards
+       are kept, and a rerun goes on from them
+"""
+
+
 class _Group(click.Group):
-    """Turns labelgen's own errors, and OS errors such as a full disk (which name their file),
-    into one clear line and exit status 2, no traceback."""
+    """Turns labelgen's own errors, and OS errors (which name their file), into one clear
+    line and an exit status, no traceback: 3 for a full disk or a size limit, 2 otherwise.
+    SIGTERM and SIGHUP stop a command as Ctrl-C does (every writer deletes its temp file on
+    the way out), with status 128 + signal."""
 
     def invoke(self, ctx: click.Context):
-        try:
-            return super().invoke(ctx)
-        except (LabelgenError, OSError) as exc:
-            click.secho(f"error: {exc}", err=True, fg="red")
-            ctx.exit(2)
+        import signal
+
+        from labelgen.atomic import StorageError, signal_name, stop_signals_interrupt, storage_errno
+
+        with stop_signals_interrupt():
+            try:
+                return super().invoke(ctx)
+            except KeyboardInterrupt as exc:
+                signum = int(getattr(exc, "signum", signal.SIGINT))
+                click.secho(
+                    f"interrupted by {signal_name(signum)}: stopped; temp files removed, nothing half-written is left",
+                    err=True, fg="yellow",
+                )
+                ctx.exit(128 + signum)
+            except OSError as exc:
+                if isinstance(exc, StorageError) or storage_errno(exc) is not None:
+                    stopped = "run stopped, as every later shard would fail the same way; " if ctx.invoked_subcommand == "run" else ""
+                    click.secho(
+                        f"error: {exc} -- output storage failed: {stopped}free space or raise the limit, then rerun",
+                        err=True, fg="red",
+                    )
+                    ctx.exit(EXIT_STORAGE)
+                click.secho(f"error: {exc}", err=True, fg="red")
+                ctx.exit(EXIT_USAGE)
+            except LabelgenError as exc:
+                click.secho(f"error: {exc}", err=True, fg="red")
+                ctx.exit(EXIT_USAGE)
 
 
 def _setup_logging(verbose: int, quiet: bool) -> None:
@@ -33,7 +76,7 @@ def _setup_logging(verbose: int, quiet: bool) -> None:
     logging.basicConfig(level=level, format="%(levelname)s %(message)s", stream=sys.stderr, force=True)
 
 
-@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.group(cls=_Group, epilog=_EXIT_CODES_EPILOG, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
 @click.version_option(__version__, prog_name="labelgen")
 @click.option("-v", "--verbose", count=True, help="More log output (-vv for debug).")
 @click.option("-q", "--quiet", is_flag=True, help="Only warnings and errors.")
@@ -67,13 +110,30 @@ def _filter_options(fn):
         click.option("--min-visibility", type=float, default=0.0, show_default=True, help="Drop boxes less visible than this."),
         click.option("--min-size", type=float, default=0.0, show_default=True, help="Drop boxes narrower or shorter than this (pixels, after clipping)."),
         click.option("--strict", is_flag=True, help="Fail on any data problem (e.g. seqLength beyond the images on disk) instead of reporting it."),
+        # Not passed to the command: _box_filter reads it from the context, so each command's signature stays.
+        click.option("--gt-columns", type=click.IntRange(6, 9), default=9, show_default=True, expose_value=False,
+                     callback=_remember_gt_columns,
+                     help="Accept gt.txt files with as few as N columns (6: frame,id,x,y,w,h, as in det-style or "
+                          "truncated exports; 7: + flag; 8: + class), reading the missing flag, class and visibility "
+                          "as 1. By default a gt.txt line needs the 9 MOT columns (MOT15-style 10 work too) and a "
+                          "shorter one is an error naming the file and line."),
     ]
     for option in reversed(options):
         fn = option(fn)
     return fn
 
 
-def _box_filter(keep_ignored: bool, classes: str | None, min_visibility: float, min_size: float):
+_GT_COLUMNS_KEY = "labelgen.gt_columns"
+
+
+def _remember_gt_columns(ctx: click.Context, param: click.Parameter, value: int) -> int:
+    ctx.meta[_GT_COLUMNS_KEY] = value
+    return value
+
+
+def _box_filter(keep_ignored: bool, classes: str | None, min_visibility: float, min_size: float,
+                gt_columns: int | None = None):
+    """The BoxFilter of the ingestion options; ``gt_columns`` defaults to the command's --gt-columns."""
     from labelgen.errors import ConfigError
     from labelgen.mot import BoxFilter
 
@@ -81,7 +141,10 @@ def _box_filter(keep_ignored: bool, classes: str | None, min_visibility: float, 
         wanted = frozenset(int(c) for c in classes.split(",")) if classes else None
     except ValueError:
         raise ConfigError(f"--classes expects comma-separated integers, got {classes!r}") from None
-    return BoxFilter(keep_ignored, wanted, min_visibility, min_size)
+    if gt_columns is None:
+        ctx = click.get_current_context(silent=True)
+        gt_columns = ctx.meta.get(_GT_COLUMNS_KEY, 9) if ctx is not None else 9
+    return BoxFilter(keep_ignored, wanted, min_visibility, min_size, gt_columns)
 
 
 def _names(text: str | None) -> list[str] | None:
@@ -91,25 +154,44 @@ def _names(text: str | None) -> list[str] | None:
 @main.command()
 @click.argument("root", type=click.Path(path_type=Path))
 @_filter_options
+@click.option("--check-images", is_flag=True,
+              help="Decode every image (default: only each sequence's first) and report the unreadable, corrupt, "
+                   "truncated or mis-sized ones (--strict: an error, exit 2).")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Threads decoding images for --check-images [default: one per CPU, at most 32].")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def datasets(root: Path, seqmap, sequences, keep_ignored, classes, min_visibility, min_size, strict, as_json) -> None:
+def datasets(root: Path, seqmap, sequences, keep_ignored, classes, min_visibility, min_size, strict, check_images,
+             workers, as_json) -> None:
     """Summarise the MOT sequences under ROOT.
 
     ROOT is a dataset root with train/ val/ test/ split folders, one split folder, or one
     sequence folder (with seqinfo.ini). Per sequence: frames on disk vs seqLength, image
-    size, gt rows kept and dropped (by reason), classes, and problems found.
+    size, gt rows kept and dropped (by reason), classes, and problems found. Images: the
+    first of each sequence is decoded and its size checked; --check-images decodes them all
+    (in parallel, --workers) and lists every bad one. Exit 2 on an error (with --strict, on
+    any problem).
     """
+    from labelgen.errors import DataError
     from labelgen.mot import Sequence, discover
-    from labelgen.mot.images import image_size
+    from labelgen.mot.check import check_images as check
 
     flt = _box_filter(keep_ignored, classes, min_visibility, min_size)
+    progress = check_images and sys.stderr.isatty()
     summaries = []
     for path in discover(root, seqmap, _names(sequences)):
         seq = Sequence.open(path, flt, strict=strict)
         info = seq.summary()
-        width, height = image_size(seq.image_paths[0])
-        if (width, height) != seq.size:
-            info["problems"].append(f"{seq.image_paths[0]}: image is {width}x{height}, seqinfo.ini says {seq.size[0]}x{seq.size[1]}")
+        checked = seq.num_frames if check_images else min(1, seq.num_frames)
+        bad = check(seq, workers, progress=progress, limit=None if check_images else 1)
+        info["images_checked"] = checked
+        info["images_bad"] = len(bad)
+        info["problems"] += [str(p) for p in bad]
+        if strict and bad:
+            for problem in bad[:_LISTED_IMAGES]:
+                click.secho(f"problem {problem}", err=True, fg="yellow")
+            raise DataError(
+                f"{len(bad)} of {checked} decoded image(s) unusable (--strict); first: {bad[0].message}", bad[0].path
+            )
         summaries.append(info)
     if as_json:
         click.echo(json.dumps(summaries, indent=2))
@@ -120,6 +202,11 @@ def datasets(root: Path, seqmap, sequences, keep_ignored, classes, min_visibilit
         frames_note = "" if info["frames_on_disk"] == info["seq_length"] else "  <-- differs"
         click.echo(f"  frames       {info['frames_on_disk']} on disk, seqLength {info['seq_length']}{frames_note}")
         click.echo(f"  images       {info['size']} @ {info['frame_rate']:g} fps, numbered by {info['numbering']}")
+        verdict = f"{info['images_bad']} unusable" if info["images_bad"] else "fine"
+        if check_images:
+            click.echo(f"  decoded      {info['images_checked']} of {info['frames_on_disk']} images: {verdict}")
+        else:
+            click.echo(f"  decoded      the first image only: {verdict} (--check-images decodes all {info['frames_on_disk']})")
         if not info["has_gt"]:
             click.echo("  gt           none (test split?): the label job skips this sequence")
         else:
@@ -128,10 +215,20 @@ def datasets(root: Path, seqmap, sequences, keep_ignored, classes, min_visibilit
                 click.echo(f"    dropped    {n:>6}  {reason}")
             click.echo("  classes      " + ", ".join(f"{k}: {v}" for k, v in info["classes_seen"].items()))
             click.echo("  kept classes " + (", ".join(f"{k}: {v}" for k, v in info["classes_kept"].items()) or "none"))
-        for problem in info["problems"]:
+        n_data = len(info["problems"]) - info["images_bad"]  # seqinfo/gt problems first, then one per bad image
+        for problem in info["problems"][: n_data + _LISTED_IMAGES]:
             click.secho(f"  problem      {problem}", fg="yellow")
+        if info["images_bad"] > _LISTED_IMAGES:
+            click.secho(f"  problem      ... and {info['images_bad'] - _LISTED_IMAGES} more unusable images (--json lists all)", fg="yellow")
     total_kept = sum(i["rows_kept"] for i in summaries)
-    click.echo(f"{len(summaries)} sequence(s), {total_kept} gt rows kept")
+    line = f"{len(summaries)} sequence(s), {total_kept} gt rows kept"
+    if check_images:
+        checked, bad = sum(i["images_checked"] for i in summaries), sum(i["images_bad"] for i in summaries)
+        line += f", {checked} images decoded, {bad} unusable"
+    click.echo(line)
+
+
+_LISTED_IMAGES = 20  # bad images listed per sequence in the text summary (--json lists all)
 
 
 @main.command()
@@ -154,7 +251,12 @@ def teachers() -> None:
             click.echo(f"  {entry.name:<18} {cls.description}{extra}")
             for key, opt in cls.options.items():
                 choices = f" ({'|'.join(opt.choices)})" if opt.choices else ""
-                default = "required" if opt.default is None else f"default {opt.default}"
+                if opt.required:
+                    default = "required"
+                else:
+                    default = "default: by data type" if opt.default is None else f"default {opt.default}"
+                if opt.constraint():
+                    default += f"; must be {opt.constraint()}"
                 click.echo(f"      {key}={opt.type.__name__}{choices}  {opt.help}; {default}")
 
 
@@ -183,17 +285,27 @@ def teachers() -> None:
               help="deptr-mot: comma-separated trainer input sizes, HxW or 'native' (the authors train epochs 0-71 at 480x2048, 72-79 native).")
 @click.option("--feature-format", default="loss-ready", show_default=True, type=click.Choice(["loss-ready", "raw", "both"]),
               help="deptr-mot: store features resampled for the alignment loss (loss-ready, ~2.6x smaller at 480x2048), raw, or both.")
-@click.option("--force", is_flag=True, help="Redo shards that are already complete with the same configuration.")
+@click.option("--force", is_flag=True, help="Redo shards that are already complete with the same configuration and inputs.")
+@click.option("--verify-images", is_flag=True,
+              help="Also hash the contents of every image (and of file teachers' per-sequence files) to decide whether a "
+                   "shard is current; by default their names, sizes and modification times decide.")
+@click.option("--wait", "wait_for_locks", is_flag=True,
+              help="Wait for shards another labelgen run is writing (default: skip them with a message naming that run).")
 @click.option("--summary-json", type=click.Path(path_type=Path), help="Also write the run summary as JSON here.")
 @_filter_options
 def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, keep_overlaps, device,
         depth_compression, feature_compression, feature_dtype, decode_workers, profile, clip_length, clip_interval, trainer_inputs,
-        feature_format, force, summary_json, seqmap, sequences, keep_ignored, classes, min_visibility, min_size, strict) -> None:
+        feature_format, force, verify_images, wait_for_locks, summary_json, seqmap, sequences, keep_ignored, classes,
+        min_visibility, min_size, strict) -> None:
     """Write soft depth labels (and teacher features) for every sequence under ROOT.
 
-    Sequences without gt (test splits) are skipped with a message; a complete shard with the
-    same configuration is skipped (use --force to redo it). Shards are written under a
-    temporary name and renamed only when complete.
+    Sequences without gt (test splits) are skipped with a message. A shard on disk is skipped
+    when it is complete and valid, with the same configuration and the same inputs (gt.txt,
+    seqinfo.ini, the image list, the teachers' checkpoints and files, the source folder);
+    otherwise it is redone and the log says what changed (--force redoes every shard). Shards
+    are written under a temporary name and renamed only when complete, one writer at a time:
+    a shard another run is writing is skipped with a message, or waited for with --wait. Two
+    sequences of one name in two splits are an error (label each split into its own --out).
     """
     from labelgen.pipeline import RunConfig, run_dataset, summary_dict
 
@@ -218,6 +330,7 @@ def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, k
     summary = run_dataset(
         root, out_dir, config, device=device, seqmap=seqmap, sequences=_names(sequences),
         strict=strict, force=force, decode_workers=decode_workers, progress=sys.stderr.isatty() or log.isEnabledFor(logging.INFO),
+        verify_images=verify_images, wait_for_locks=wait_for_locks,
     )
     for result in summary.results:
         if result.status != "done":
@@ -227,6 +340,14 @@ def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, k
         f"sequences: {summary.count('done')} done, {summary.count('skipped')} skipped, {summary.count('failed')} failed; "
         f"{summary.frames} frames, {summary.instances} instances, {summary.flagged} flagged -> {out_dir}"
     )
+    for why, what in (
+        ("config", "written with another configuration"),
+        ("inputs", "whose inputs changed"),
+        ("invalid", "that were incomplete, invalid or from an older labelgen"),
+    ):
+        if summary.replaced(why):
+            verb = "replaced" if why == "config" else "redid"
+            click.secho(f"{verb} {summary.replaced(why)} shard(s) {what} (see the log for each)", fg="yellow" if why == "config" else None)
     if summary_json:
         summary_json.write_text(json.dumps(summary_dict(summary), indent=2))
     if summary.count("failed"):
@@ -259,7 +380,10 @@ def inspect(shard: Path) -> None:
                 f"{len(a.get('window_scale', []))} windows (profile {s.profile})"
             )
         for role in ("depth", "segmenter"):
-            t = a["teachers"][role]
+            t = a.get("teachers", {}).get(role)
+            if t is None:
+                click.echo(f"  {role:<12} (not recorded)")
+                continue
             tag = "  [STAND-IN]" if t.get("stand_in") else ""
             opts = ",".join(f"{k}={v}" for k, v in t.get("options", {}).items())
             click.echo(f"  {role:<12} {t['name']}{':' + opts if opts else ''}{tag}")
@@ -299,13 +423,20 @@ def inspect(shard: Path) -> None:
 
 @main.command()
 @click.argument("shards", nargs=-1, required=True, type=click.Path(path_type=Path))
-def validate(shards: tuple[Path, ...]) -> None:
-    """Check each SHARD against its schema (schemas/shard_v<N>.json); exit 1 if any is invalid."""
+@click.option("--deep", is_flag=True,
+              help="Also read every chunk of every dataset (checksum / gzip corruption) and check value "
+                   "ranges and cross-dataset consistency (slower: reads the whole file).")
+def validate(shards: tuple[Path, ...], deep: bool) -> None:
+    """Check each SHARD against its schema (schemas/shard_v<N>.json); exit 1 if any is invalid.
+
+    Default: structure, attributes, offsets and the instance tables' invariants (a NaN
+    normalisation with finite labels is an error). --deep adds every chunk of every dataset and
+    the value checks of schemas/shard_v2.md ("Validation")."""
     from labelgen.shard.validate import validate_shard
 
     bad = 0
     for shard in shards:
-        errors = validate_shard(shard) if shard.exists() else ["no such file"]
+        errors = validate_shard(shard, deep=deep) if shard.exists() else ["no such file"]
         if errors:
             bad += 1
             click.secho(f"INVALID {shard}", fg="red")
@@ -335,6 +466,7 @@ def demo(out_dir: Path, num_frames: int, seed: int) -> None:
 
 main.add_command(export_coco_command)
 main.add_command(preview_command)
+main.add_command(qa_command)
 
 if __name__ == "__main__":
     main()

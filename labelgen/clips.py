@@ -3,7 +3,7 @@
 A clip starting at frame position ``p`` (0-based row in the sequence's sorted frames) holds the
 positions ``p, p + K, ..., p + (L - 1) K``; one clip starts at every ``p`` with a complete clip,
 ``p = 0 .. F - (L - 1) K - 1``. No padding, no repetition at the end: a sequence of F <= (L - 1) K
-frames has no clip, and a frame belongs to up to L clips (../shared/parity/deptr/SPEC.md (b)).
+frames has no clip, and a frame belongs to up to L clips (tests/data/parity/deptr/SPEC.md (b)).
 """
 
 from __future__ import annotations

@@ -22,6 +22,7 @@ import numpy as np
 
 from labelgen import __version__
 from labelgen import fingerprint as fp
+from labelgen.atomic import clean_up_dead_runs
 from labelgen.errors import ConfigError, LabelgenError
 from labelgen.lock import ShardLock, ShardLocked, describe_holder, is_locked, lock_path
 from labelgen.labels import FLAG_EMPTY_MASK, FLAG_SEGMENTER_FALLBACK, compute_labels, norm_constants, norm_sample, resize_depth
@@ -489,6 +490,7 @@ def run_dataset(
             summary.results.append(SequenceResult(path.name, "failed", str(exc)))
     check_collisions([s for s in seqs if s.has_gt], out_dir)
     check_out_dir(out_dir)
+    clean_up_dead_runs(out_dir)
     teachers = {
         "depth": registry.resolve(registry.DEPTH, config.depth),
         "segmenter": registry.resolve(registry.SEGMENTER, config.segmenter),

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
@@ -13,8 +12,11 @@ REPO = Path(__file__).resolve().parents[1]
 for helpers in ("teachers", "labelgen/profiles"):
     if str(REPO / "tests" / helpers) not in sys.path:
         sys.path.insert(0, str(REPO / "tests" / helpers))
-SHARED = REPO.parent / "shared"
-MOT17_MINI = SHARED / "data" / "MOT17-mini"
+# The suite's data lives in the repository (tests/data/README.md: provenance, what was trimmed); the
+# originals are the project's shared material, ../shared/ in its workspace, which no test reads.
+TEST_DATA = REPO / "tests" / "data"
+SHARED = TEST_DATA  # the former name of the data root
+MOT17_MINI = TEST_DATA / "MOT17-mini"
 
 
 @pytest.fixture(scope="session")
@@ -37,7 +39,7 @@ def demo_root(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def vda_checkpoint(tmp_path_factory) -> Path:
-    """A ViT-S Video Depth Anything checkpoint with the parity recipe weights (../shared/parity/vda)."""
+    """A ViT-S Video Depth Anything checkpoint with the parity recipe weights (tests/data/parity/vda)."""
     import torch
     import vda_recipe
 
@@ -71,7 +73,30 @@ def deptr_parity_shard(tmp_path_factory, vda_checkpoint) -> Path:
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
-    # Locally a missing ../shared only skips the tests that read it; in CI that would hide the
-    # parity and real-data tests, so there it is an error.
-    if os.environ.get("CI") and not SHARED.is_dir():
-        raise pytest.UsageError(f"CI run without the shared test data at {SHARED}: parity and real-data tests would be skipped")
+    # tests/data ships with the repository, so a missing or altered file is a broken checkout (a git-lfs
+    # pointer, an end-of-line conversion, a partial copy), not a reason to skip the tests that read it.
+    problems = _test_data_problems()
+    if problems:
+        raise pytest.UsageError(
+            f"tests/data is incomplete or altered ({len(problems)} file(s)), checked against {TEST_DATA / 'SHA256SUMS'}:\n  "
+            + "\n  ".join(problems[:10])
+        )
+
+
+def _test_data_problems() -> list[str]:
+    import hashlib
+
+    manifest = TEST_DATA / "SHA256SUMS"
+    if not manifest.is_file():
+        return [f"{manifest}: missing"]
+    problems = []
+    for row in manifest.read_text().splitlines():
+        if not row.strip():
+            continue
+        digest, name = row.split(maxsplit=1)
+        path = TEST_DATA / name.lstrip("*")
+        if not path.is_file():
+            problems.append(f"{path}: missing")
+        elif hashlib.sha256(path.read_bytes()).hexdigest() != digest:
+            problems.append(f"{path}: content differs from the manifest")
+    return problems

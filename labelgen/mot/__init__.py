@@ -1,6 +1,7 @@
 """MOT-format dataset ingestion: discovery, seqinfo.ini, gt.txt, frames."""
 
 from labelgen.mot.boxes import Boxes, BoxFilter, MOT_CLASSES
+from labelgen.mot.check import check_images
 from labelgen.mot.discover import discover, read_seqmap
 from labelgen.mot.images import load_rgb
 from labelgen.mot.seqinfo import SeqInfo, read_seqinfo
@@ -14,6 +15,7 @@ __all__ = [
     "Problem",
     "SeqInfo",
     "Sequence",
+    "check_images",
     "discover",
     "load_rgb",
     "read_seqinfo",

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from labelgen.checks import check_array
+from labelgen.errors import ConfigError
 
 # MOT17/MOT20 gt classes (column 8).
 MOT_CLASSES = {
@@ -68,31 +70,52 @@ class Boxes:
         A pixel column ``c`` belongs to a box when ``floor(x) <= c < ceil(x + w)`` (same for
         rows); MOT coordinates are used as 0-based pixel coordinates, as most MOT tooling does.
         """
-        x0 = np.floor(self.xywh[:, 0])
-        y0 = np.floor(self.xywh[:, 1])
-        x1 = np.ceil(self.xywh[:, 0] + self.xywh[:, 2])
-        y1 = np.ceil(self.xywh[:, 1] + self.xywh[:, 3])
-        out = np.stack([x0, y0, x1, y1], axis=1)
-        out = np.clip(out, 0, [width, height, width, height])
-        return out.astype(np.int32)
+        return pixel_regions(self.xywh, width, height)
+
+
+def pixel_regions(xywh: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(N, 4) int32 x0, y0, x1, y1 of (N, 4) boxes, as :meth:`Boxes.regions` defines them."""
+    with np.errstate(over="ignore"):  # x + w of a huge box is inf, and then clipped like any other
+        x0 = np.floor(xywh[:, 0])
+        y0 = np.floor(xywh[:, 1])
+        x1 = np.ceil(xywh[:, 0] + xywh[:, 2])
+        y1 = np.ceil(xywh[:, 1] + xywh[:, 3])
+    out = np.stack([x0, y0, x1, y1], axis=1)
+    out = np.clip(out, 0, np.array([width, height, width, height], dtype=np.float64))
+    return out.astype(np.int32)
 
 
 @dataclass(frozen=True)
 class BoxFilter:
-    """Which gt rows to keep. Defaults: drop flag 0 (ignore), keep every class."""
+    """Which gt rows to keep, and how gt.txt is read. Defaults: drop flag 0 (ignore), keep every class,
+    require the 9 MOT gt columns."""
 
     keep_ignored: bool = False  # keep rows whose flag (column 7) is 0
     classes: frozenset[int] | None = None  # None keeps all classes
     min_visibility: float = 0.0  # keep rows with visibility >= this
     min_size: float = 0.0  # keep rows whose clipped width and height are >= this (pixels)
+    # The fewest gt.txt columns accepted (6 to 9): a 6-8 column file has its missing flag, class
+    # and visibility read as 1; by default such a file is an error, not silently all flag 1, class 1.
+    gt_columns: int = 9
+
+    def __post_init__(self) -> None:
+        for name in ("min_visibility", "min_size"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+                raise ConfigError(f"box filter: {name}={value!r} must be a finite number >= 0")
+        if self.gt_columns not in (6, 7, 8, 9):
+            raise ConfigError(f"box filter: gt_columns={self.gt_columns!r} must be 6, 7, 8 or 9")
 
     def describe(self) -> dict:
-        return {
+        out = {
             "keep_ignored": self.keep_ignored,
             "classes": sorted(self.classes) if self.classes is not None else None,
             "min_visibility": self.min_visibility,
             "min_size": self.min_size,
         }
+        if self.gt_columns != 9:  # only when set, so the configuration hash of existing shards stays
+            out["gt_columns"] = self.gt_columns
+        return out
 
 
 @dataclass

@@ -25,6 +25,8 @@ def load_rgb(path: Path, expected_size: tuple[int, int] | None = None) -> np.nda
     except OSError as exc:
         raise DataError(f"cannot read image: {exc.strerror or exc}", path) from None
     if path.suffix.lower() in (".jpg", ".jpeg"):
+        if not data:
+            raise DataError("corrupt JPEG: empty file (0 bytes)", path)
         if not data.startswith(JPEG_SOI):
             raise DataError("corrupt JPEG: no start-of-image marker", path)
         # OpenCV decodes a truncated JPEG into a grey-filled image with only a warning on stderr.
@@ -32,7 +34,12 @@ def load_rgb(path: Path, expected_size: tuple[int, int] | None = None) -> np.nda
         # some writers pad after it, hence the 4 KiB look-back.
         if JPEG_EOI not in data[-4096:]:
             raise DataError("truncated JPEG: no end-of-image marker", path)
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if not data:  # OpenCV asserts on an empty buffer
+        raise DataError("empty image file (0 bytes)", path)
+    try:
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    except cv2.error as exc:  # OpenCV asserts on some malformed inputs instead of returning None
+        raise DataError(f"cannot decode image: {str(exc).strip().splitlines()[-1]}", path) from None
     if image is None:
         raise DataError("cannot decode image (corrupt or unsupported format)", path)
     if expected_size is not None:

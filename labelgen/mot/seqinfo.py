@@ -10,6 +10,8 @@ from pathlib import Path
 from labelgen.errors import DataError
 
 REQUIRED_KEYS = ("name", "imDir", "frameRate", "seqLength", "imWidth", "imHeight", "imExt")
+MAX_SIDE = 1 << 20  # pixels: beyond any real camera (gigapixel panoramas are ~27k wide), within int32 maths
+MAX_FRAMES = 2**31 - 1  # frame numbers are stored as int32
 
 
 @dataclass(frozen=True)
@@ -52,7 +54,7 @@ def read_seqinfo(path: Path) -> SeqInfo:
     if missing:
         raise DataError(f"missing key(s) {', '.join(missing)} in [Sequence]", path)
 
-    def number(key: str, kind: type) -> int | float:
+    def number(key: str, kind: type, maximum: float = math.inf) -> int | float:
         raw = section[key].strip()
         try:
             value = float(raw)
@@ -66,6 +68,8 @@ def read_seqinfo(path: Path) -> SeqInfo:
             raise DataError(f"{key}={raw!r} is not a finite number", path)
         if value <= 0:
             raise DataError(f"{key}={raw!r} must be positive", path)
+        if value > maximum:
+            raise DataError(f"{key}={raw!r} is too large (at most {maximum})", path)
         return value
 
     ext = section["imExt"].strip()
@@ -73,9 +77,9 @@ def read_seqinfo(path: Path) -> SeqInfo:
         name=section["name"].strip(),
         im_dir=section["imDir"].strip(),
         frame_rate=float(number("frameRate", float)),
-        seq_length=int(number("seqLength", int)),
-        width=int(number("imWidth", int)),
-        height=int(number("imHeight", int)),
+        seq_length=int(number("seqLength", int, MAX_FRAMES)),
+        width=int(number("imWidth", int, MAX_SIDE)),
+        height=int(number("imHeight", int, MAX_SIDE)),
         im_ext=ext if ext.startswith(".") else "." + ext,
         path=path,
     )

@@ -16,12 +16,27 @@ from typing import Iterator
 import numpy as np
 
 from labelgen.errors import DataError
-from labelgen.mot.boxes import Boxes, BoxFilter, DropCounts, MOT_CLASSES
-from labelgen.mot.gt import GtTable, read_gt
+from labelgen.mot.boxes import Boxes, BoxFilter, DropCounts, MOT_CLASSES, pixel_regions
+from labelgen.mot.gt import INT32_MAX, GtTable, read_gt
 from labelgen.mot.images import load_rgb
 from labelgen.mot.seqinfo import SeqInfo, read_seqinfo
 
 SPLITS = ("train", "val", "test")
+
+# Every reason a gt row is dropped at ingestion (the counts ``labelgen datasets`` prints); a row
+# is counted under the first that applies. The first five are also reported as problems.
+DROP_REASONS = {
+    "negative size": "box width or height < 0",
+    "frame < 1": "gt frames are 1-based",
+    "negative track id": "gt ids are >= 0 (-1 marks an untracked detection)",
+    "no image for frame": "the frame number has no image on disk",
+    "duplicate (frame, id)": "a later row with the (frame, track id) of an earlier one",
+    "ignore flag": "flag 0, unless BoxFilter.keep_ignored",
+    "class filter": "class not in BoxFilter.classes",
+    "visibility": "visibility below BoxFilter.min_visibility",
+    "outside image or zero area": "no area, or no pixel, left after clipping to the image (in float32)",
+    "too small": "clipped width or height below BoxFilter.min_size",
+}
 
 
 @dataclass
@@ -137,7 +152,7 @@ class Sequence:
             seq.image_paths = images[: info.seq_length]
             seq.frame_numbers = numbers[: info.seq_length]
         if seq.gt_path is not None:
-            seq._load_boxes(read_gt(seq.gt_path))
+            seq._load_boxes(read_gt(seq.gt_path, box_filter.gt_columns))
         if strict and seq.problems:
             raise seq.problems[0].as_error()
         return seq
@@ -156,6 +171,7 @@ class Sequence:
         keep = np.ones(len(gt), bool)
 
         def drop(mask: np.ndarray, reason: str, problem: str | None = None) -> None:
+            assert reason in DROP_REASONS, reason
             hit = mask & keep
             count = int(hit.sum())
             if count:
@@ -167,6 +183,11 @@ class Sequence:
         w, h = gt.xywh[:, 2], gt.xywh[:, 3]
         drop((w < 0) | (h < 0), "negative size", "negative box width or height, row dropped")
         drop(gt.frame < 1, "frame < 1", "frame number < 1 (gt frames are 1-based), row dropped")
+        drop(
+            gt.track_id < 0,
+            "negative track id",
+            "negative track id (gt ids are >= 0; -1 marks an untracked detection), row dropped",
+        )
         on_disk = np.isin(gt.frame, self.frame_numbers)
         last = int(self.frame_numbers.max())
         drop(
@@ -176,10 +197,10 @@ class Sequence:
         )
         # Duplicated (frame, track id) among the rows still kept: keep the first, drop the rest.
         alive = np.flatnonzero(keep)
-        key = gt.frame[alive] * (1 << 32) + gt.track_id[alive]
-        order = np.argsort(key, kind="stable")
+        order = alive[np.lexsort((alive, gt.track_id[alive], gt.frame[alive]))]  # by frame, id, then line
         dup = np.zeros(len(gt), bool)
-        dup[alive[order[1:]]] = key[order[1:]] == key[order[:-1]]
+        same = (gt.frame[order[1:]] == gt.frame[order[:-1]]) & (gt.track_id[order[1:]] == gt.track_id[order[:-1]])
+        dup[order[1:][same]] = True
         drop(dup, "duplicate (frame, id)", "duplicate (frame, track id), later row dropped")
 
         flt = self.box_filter
@@ -190,15 +211,23 @@ class Sequence:
         if flt.min_visibility > 0:  # MOT15-style gt has visibility -1: only filter when asked
             drop(gt.visibility < flt.min_visibility, "visibility")
 
+        with np.errstate(over="ignore"):  # x + w of a huge box is inf, then clipped like any other
+            right, bottom = gt.xywh[:, 0] + w, gt.xywh[:, 1] + h
         x0 = np.clip(gt.xywh[:, 0], 0, width)
         y0 = np.clip(gt.xywh[:, 1], 0, height)
-        x1 = np.clip(gt.xywh[:, 0] + w, 0, width)
-        y1 = np.clip(gt.xywh[:, 1] + h, 0, height)
-        drop((x1 <= x0) | (y1 <= y0), "outside image or zero area")
+        x1 = np.clip(right, 0, width)
+        y1 = np.clip(bottom, 0, height)
+        # The stored box is float32: a sliver (or a box on the image's edge) can lose its area in that
+        # cast, or then touch no pixel column or row (Boxes.regions); it would have no pixels to label.
+        xywh32 = np.stack([x0, y0, x1 - x0, y1 - y0], 1).astype(np.float32)
+        region = pixel_regions(xywh32, width, height)
+        empty = (x1 <= x0) | (y1 <= y0) | (xywh32[:, 2] <= 0) | (xywh32[:, 3] <= 0)
+        empty |= (region[:, 2] <= region[:, 0]) | (region[:, 3] <= region[:, 1])
+        drop(empty, "outside image or zero area")
         if flt.min_size > 0:
             drop(((x1 - x0) < flt.min_size) | ((y1 - y0) < flt.min_size), "too small")
 
-        clipped = (x0 != gt.xywh[:, 0]) | (y0 != gt.xywh[:, 1]) | (x1 != gt.xywh[:, 0] + w) | (y1 != gt.xywh[:, 1] + h)
+        clipped = (x0 != gt.xywh[:, 0]) | (y0 != gt.xywh[:, 1]) | (x1 != right) | (y1 != bottom)
         rows = np.flatnonzero(keep)
         self.rows_kept = int(rows.size)
         for c, n in zip(*np.unique(gt.cls[rows], return_counts=True)):
@@ -211,7 +240,7 @@ class Sequence:
             sel = rows[start:end]
             self._boxes[int(frames[start])] = Boxes(
                 track_id=gt.track_id[sel].astype(np.int32),
-                xywh=np.stack([x0[sel], y0[sel], x1[sel] - x0[sel], y1[sel] - y0[sel]], 1).astype(np.float32),
+                xywh=xywh32[sel],
                 cls=gt.cls[sel].astype(np.int32),
                 visibility=gt.visibility[sel].astype(np.float32),
                 clipped=clipped[sel],
@@ -257,6 +286,12 @@ def _frame_numbers(images: list[Path]) -> tuple[np.ndarray, str]:
     if all(s.isdigit() for s in stems):
         numbers = np.array([int(s) for s in stems], dtype=np.int64)
         if numbers.min() >= 1 and np.unique(numbers).size == numbers.size:
+            if numbers.max() > INT32_MAX:
+                raise DataError(
+                    f"image names are numbers up to {numbers.max()} (timestamps?), beyond the largest frame number "
+                    f"{INT32_MAX}: rename the images to their frame numbers",
+                    images[0].parent,
+                )
             order = np.argsort(numbers, kind="stable")
             if np.any(order != np.arange(len(images))):  # names of unequal width sort wrongly as text
                 raise DataError("image names are numbers of unequal width; rename with zero padding", images[0].parent)

@@ -1,6 +1,6 @@
 """The ``deptr-mot`` profile: the supervision the DepTR-MOT training code computes online, offline.
 
-What the authors' trainer does (../shared/parity/deptr/SPEC.md, with file:line) and what this
+What the authors' trainer does (tests/data/parity/deptr/SPEC.md, with file:line) and what this
 module reproduces, step by step:
 
 1. **Clips** (:mod:`labelgen.clips`): L frames K apart (defaults 4 and 2), one clip per start

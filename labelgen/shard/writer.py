@@ -1,26 +1,40 @@
 """Writing one shard: frames stream in, the file appears under its final name only when complete.
 
-The shard is written to ``.<name>.h5.<pid>.partial`` in the output directory and renamed
-(atomically, same filesystem) after the last frame; any error deletes the partial file.
+The shard is written to ``.<name>.h5.<pid>.partial`` in the output directory, fsynced, and renamed
+(atomically, same filesystem) after the last frame, then the folder is fsynced; any error or
+interrupt deletes the partial file.
+
+Every dataset is chunked and carries HDF5's fletcher32 checksum filter (built into HDF5, no
+plugin), so a flipped byte on disk is an ``OSError`` when its chunk is read, never a wrong label.
+
+A full disk, a quota or a file-size limit (ENOSPC, EDQUOT, EFBIG) is a
+:class:`labelgen.atomic.StorageError` naming the shard, raised after the partial file is
+closed and deleted. The writer's file has no raw-data chunk cache (every write is a whole
+chunk anyway): with one, HDF5 defers chunk writes, and freeing a dataset whose deferred write
+failed crashes the process.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, ContextManager, Iterator
 
 import h5py
 import numpy as np
 
-from labelgen.atomic import partial_path
+from labelgen.atomic import StorageError, fsync_dir, fsync_file, partial_path, signals_deferred, storage_errno, storage_message
 from labelgen.errors import ShardError
 from labelgen.labels import HIST_BINS, QUANTILES, InstanceLabels, histograms
 from labelgen.mot.boxes import Boxes
 from schemas import CURRENT_VERSION
 from teachers.base import DepthKind
+
+log = logging.getLogger("labelgen")
 
 COMPRESSIONS = ("none", "gzip", "lzf")
 FEATURE_DTYPES = ("float16", "float32")  # float32 keeps teacher maps exact (parity checks); float16 halves them
@@ -56,16 +70,39 @@ def _cat(parts: list[np.ndarray], dtype: Any, tail: tuple[int, ...] = ()) -> np.
     return np.concatenate(parts).astype(dtype) if parts else np.zeros((0, *tail), dtype)
 
 
+#: Options of every dataset the writer creates: HDF5's checksum of each chunk, checked on read.
+CHECKSUM = {"fletcher32": True}
+
+
+def _put(parent: h5py.Group | h5py.File, name: str, data: np.ndarray, dtype: Any = None) -> None:
+    """A dataset written at once, chunked (HDF5 filters need chunks) and checksummed."""
+    parent.create_dataset(name, data=data, dtype=dtype, chunks=True, **CHECKSUM)
+
+
+def _strings(values: list[str]) -> tuple[np.ndarray, Any]:
+    """Fixed-length UTF-8 strings: HDF5 filters (the checksum) refuse variable-length ones."""
+    encoded = [v.encode("utf-8") for v in values]
+    dtype = h5py.string_dtype("utf-8", max([len(b) for b in encoded] + [1]))
+    return np.asarray(encoded, dtype=dtype), dtype
+
+
+@contextlib.contextmanager
+def _no_guard() -> Iterator[None]:
+    yield
+
+
 class TrainerInputWriter:
     """The ``trainer/<input>`` group of a deptr-mot shard (see schemas/shard_v2.md): per-clip
     targets, per-frame mask areas, and per-frame raw or loss-ready features at one trainer input."""
 
     def __init__(self, file: h5py.File, name: str, hw: tuple[int, int], num_frames: int, num_clips: int,
                  clip_length: int, depth_compression: dict[str, Any], feature_compression: dict[str, Any],
-                 feature_dtype: str = "float16") -> None:
+                 feature_dtype: str = "float16", *, guard: Callable[[], ContextManager[None]] = _no_guard) -> None:
         self.name = name
-        self._group = file.create_group(f"trainer/{name}")
-        self._group.attrs["input_hw"] = np.asarray(hw, np.int64)
+        self._guard = guard  # the owning ShardWriter's: storage failures abort the whole shard
+        with self._guard():
+            self._group = file.create_group(f"trainer/{name}")
+            self._group.attrs["input_hw"] = np.asarray(hw, np.int64)
         self._num_frames, self._num_clips, self._clip_length = num_frames, num_clips, clip_length
         self._depth_compression, self._feature_compression = depth_compression, feature_compression
         self._feature_dtype = np.dtype(feature_dtype)
@@ -95,46 +132,59 @@ class TrainerInputWriter:
                  dtype: np.dtype) -> h5py.Dataset:
         ds = self._datasets.get(key)
         if ds is None:
-            ds = self._datasets[key] = self._group.create_dataset(key, shape, dtype, chunks=chunk, **compression)
+            ds = self._datasets[key] = self._group.create_dataset(
+                key, shape, dtype, chunks=chunk, **compression, **CHECKSUM
+            )
         return ds
 
     def add_feature(self, row: int, name: str, data: np.ndarray, stride: float) -> None:
         """Raw teacher map (C, h, w) of frame ``row``."""
-        ds = self._dataset(
-            f"features/{name}", (self._num_frames, *data.shape), (1, *data.shape), self._feature_compression, self._feature_dtype
-        )
-        ds.attrs["stride"] = float(stride)
-        ds[row] = data.astype(self._feature_dtype)
+        with self._guard():
+            ds = self._dataset(
+                f"features/{name}", (self._num_frames, *data.shape), (1, *data.shape), self._feature_compression, self._feature_dtype
+            )
+            ds.attrs["stride"] = float(stride)
+            ds[row] = data.astype(self._feature_dtype)
 
     def add_aligned(self, row: int, name: str, data: np.ndarray, detector_stride: int, source_channels: int) -> None:
         """Loss-ready map (c, h, w) of frame ``row``: resampled to the detector map at ``detector_stride``."""
-        ds = self._dataset(
-            f"aligned/{name}", (self._num_frames, *data.shape), (1, *data.shape), self._feature_compression, self._feature_dtype
-        )
-        ds.attrs["detector_stride"] = int(detector_stride)
-        ds.attrs["source_channels"] = int(source_channels)
-        ds[row] = data.astype(self._feature_dtype)
+        with self._guard():
+            ds = self._dataset(
+                f"aligned/{name}", (self._num_frames, *data.shape), (1, *data.shape), self._feature_compression, self._feature_dtype
+            )
+            ds.attrs["detector_stride"] = int(detector_stride)
+            ds.attrs["source_channels"] = int(source_channels)
+            ds[row] = data.astype(self._feature_dtype)
 
     def add_clip_depth(self, clip: int, slot: int, depth: np.ndarray) -> None:
         """The depth ``y`` (H, W) of ``slot`` of ``clip`` at this input (``--save-depth``)."""
         shape = (self._num_clips, self._clip_length, *depth.shape)
-        ds = self._dataset("depth", shape, (1, 1, *depth.shape), self._depth_compression, np.dtype(np.float16))
-        ds[clip, slot] = depth.astype(np.float16)
+        with self._guard():
+            ds = self._dataset("depth", shape, (1, 1, *depth.shape), self._depth_compression, np.dtype(np.float16))
+            ds[clip, slot] = depth.astype(np.float16)
 
     def finish(self) -> None:
-        targets = self._group.create_group("targets")
-        targets["clip"] = _cat(self._clip, np.int32)
-        targets["slot"] = _cat(self._slot, np.int32)
-        targets["instance"] = _cat(self._instance, np.int64)
-        targets["depth"] = _cat(self._target, np.float32)
-        self._group["mask_area"] = _cat(self._mask_area, np.int32)
+        with self._guard():
+            targets = self._group.create_group("targets")
+            _put(targets, "clip", _cat(self._clip, np.int32))
+            _put(targets, "slot", _cat(self._slot, np.int32))
+            _put(targets, "instance", _cat(self._instance, np.int64))
+            _put(targets, "depth", _cat(self._target, np.float32))
+            _put(self._group, "mask_area", _cat(self._mask_area, np.int32))
+            del targets
+
+    def _release(self) -> None:
+        """Drop every h5py object (before the file is closed after a failure)."""
+        self._datasets = {}
+        self._group = None
 
 
 class ShardWriter:
     """Streams the frames of one sequence into ``path`` (see schemas/shard_v2.md).
 
     Call :meth:`add_frame` once per frame in order, then :meth:`finish`; use as a context
-    manager so that an exception removes the partial file.
+    manager so that an exception (or an interrupt) removes the partial file. A full disk or a
+    size limit raises :class:`labelgen.atomic.StorageError` with the partial file already gone.
     """
 
     def __init__(
@@ -143,11 +193,6 @@ class ShardWriter:
     ) -> None:
         self.path = Path(path)
         self.partial_path = partial_path(self.path)
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = h5py.File(self.partial_path, "w")
-        except OSError as exc:
-            raise ShardError(f"{self.partial_path}: cannot create the shard file: {exc}") from None
         self.num_frames = num_frames
         # Measured (benchmarks/): gzip shrinks float16 depth maps ~40x, but float16 features only
         # ~15% while reading them ~10x slower, and the trainer reads features every step.
@@ -156,6 +201,24 @@ class ShardWriter:
         if feature_dtype not in FEATURE_DTYPES:
             raise ValueError(f"unknown feature dtype {feature_dtype!r}; choose from {', '.join(FEATURE_DTYPES)}")
         self._feature_dtype = feature_dtype
+        self._file: h5py.File | None = None
+        self._inode: tuple[int, int] | None = None
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            # No raw-data chunk cache: see the module docstring (a failed deferred write crashes).
+            # libver v110: chunk indexes of the small fixed-size datasets are compact (a labels-only
+            # shard is ~1.0 kB per frame instead of ~1.7) and file metadata is checksummed too;
+            # readable by HDF5 >= 1.10 (2017), which every h5py 3 wheel bundles.
+            self._file = h5py.File(self.partial_path, "w", rdcc_nbytes=0, libver=("v110", "latest"))
+            st = os.stat(self.partial_path)
+            self._inode = (st.st_dev, st.st_ino)
+        except OSError as exc:
+            self._close_quietly()
+            self._unlink_partial()
+            code = storage_errno(exc)
+            if code is not None:
+                raise StorageError(code, self.path, storage_message(code, self.path, "cannot create the shard")) from None
+            raise ShardError(f"{self.partial_path}: cannot create the shard file: {exc}") from None
         self._cols = _Columns()
         self._frame_numbers: list[int] = []
         self._images: list[str] = []
@@ -169,19 +232,102 @@ class ShardWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is not None or self._file.id.valid:
+        if exc_type is not None or self._is_open():
             self.abort()
 
+    def _is_open(self) -> bool:
+        try:
+            return self._file is not None and bool(self._file.id.valid)
+        except Exception:  # noqa: BLE001 - a broken file id: treat as open, abort() copes
+            return True
+
     def abort(self) -> None:
-        """Close and delete the partial file (nothing appears under the final name)."""
-        if self._file.id.valid:
-            self._file.close()
-        self.partial_path.unlink(missing_ok=True)
+        """Close and delete the partial file (nothing appears under the final name). Never
+        raises: it runs while another error is on its way out, after HDF5 may have failed."""
+        with signals_deferred():
+            self._release()
+            self._close_quietly()
+            self._unlink_partial()
+
+    def _release(self) -> None:
+        """Drop every h5py dataset and group this writer holds, so that none is freed after
+        the file is closed (or after a failed close)."""
+        self._depth_ds = None
+        self._feature_ds = {}
+        for trainer in self._trainer:
+            trainer._release()
+
+    def _close_quietly(self) -> None:
+        """Close the file whatever state HDF5 is in. A close that cannot flush (the storage is
+        full) may fail, and HDF5 then keeps the file open; a second try usually succeeds. If it
+        still holds it, its descriptor is pointed at a scratch file in memory, so that the last
+        writes go nowhere, the close can finish and the disk space of the deleted file comes back."""
+        file = self._file
+        if file is None:
+            return
+        for _ in range(2):
+            try:
+                if not file.id.valid:
+                    return
+                file.close()
+            except Exception as exc:  # noqa: BLE001 - HDF5 raises OSError, RuntimeError, ValueError
+                log.debug("closing %s after a failure: %s", self.partial_path, exc)
+        try:
+            still_open = bool(file.id.valid)
+        except Exception:  # noqa: BLE001
+            still_open = False
+        if still_open and self._divert_to_scratch(file):
+            try:
+                file.close()
+            except Exception as exc:  # noqa: BLE001
+                log.debug("closing %s on a scratch file: %s", self.partial_path, exc)
+
+    def _divert_to_scratch(self, file: h5py.File) -> bool:
+        try:
+            if file.driver != "sec2" or self._inode is None:
+                return False
+            fd = int(file.id.get_vfd_handle())
+            st = os.fstat(fd)
+            if (st.st_dev, st.st_ino) != self._inode:  # not our file's descriptor any more
+                return False
+            # An anonymous in-memory file takes HDF5's last writes and its final truncate (both
+            # small: metadata; the truncate is sparse); /dev/null, where there is none, takes
+            # the writes but not the truncate, so HDF5 then keeps its (empty) handle.
+            sink = os.memfd_create("labelgen-discarded-shard") if hasattr(os, "memfd_create") else os.open(os.devnull, os.O_RDWR)
+            try:
+                os.dup2(sink, fd)
+            finally:
+                os.close(sink)
+        except Exception as exc:  # noqa: BLE001
+            log.debug("cannot release %s: %s", self.partial_path, exc)
+            return False
+        return True
+
+    def _unlink_partial(self) -> None:
+        try:
+            self.partial_path.unlink(missing_ok=True)
+        except OSError as exc:
+            log.warning("cannot remove the temp file %s: %s", self.partial_path, exc)
+
+    @contextlib.contextmanager
+    def _guard(self) -> Iterator[None]:
+        """Turn a full disk or a size limit into one StorageError, after removing the partial file
+        (other shards would fail the same way: the caller should stop, not go on)."""
+        try:
+            yield
+        except (OSError, RuntimeError) as exc:
+            code = storage_errno(exc)
+            if code is None or isinstance(exc, StorageError):
+                raise
+            message = storage_message(code, self.path, "cannot write the shard")
+            self.abort()
+            raise StorageError(code, self.path, message + "; its temp file was removed") from None
 
     def set_clips(self, rows: np.ndarray) -> None:
         """The deptr-mot clip table: (C, L) int32 frame rows of every clip (clip number = row)."""
         self._clip_rows = np.asarray(rows, np.int32)
-        self._file["clips/rows"] = self._clip_rows
+        with self._guard():
+            _put(self._file, "clips/rows", self._clip_rows)
 
     def trainer_input(self, name: str, hw: tuple[int, int]) -> TrainerInputWriter:
         """A writer for the ``trainer/<name>`` group (after :meth:`set_clips`)."""
@@ -189,7 +335,7 @@ class ShardWriter:
             raise ValueError("set_clips before trainer_input")
         writer = TrainerInputWriter(
             self._file, name, hw, self.num_frames, *self._clip_rows.shape, self._depth_compression,
-            self._feature_compression, self._feature_dtype,
+            self._feature_compression, self._feature_dtype, guard=self._guard,
         )
         self._trainer.append(writer)
         return writer
@@ -225,22 +371,24 @@ class ShardWriter:
         self._frame_numbers.append(int(frame))
         self._images.append(image)
         self._counts.append(n)
-        if depth is not None:
-            if self._depth_ds is None:
-                self._depth_ds = self._file.create_dataset(
-                    "depth", (self.num_frames, *depth.shape), np.float16, chunks=(1, *depth.shape), **self._depth_compression
-                )
-            self._depth_ds[index] = depth.astype(np.float16)
-        for name, (data, stride) in (features or {}).items():
-            ds = self._feature_ds.get(name)
-            if ds is None:
-                ds = self._file.create_dataset(
-                    f"features/{name}", (self.num_frames, *data.shape), self._feature_dtype,
-                    chunks=(1, *data.shape), **self._feature_compression,
-                )
-                ds.attrs["stride"] = float(stride)
-                self._feature_ds[name] = ds
-            ds[index] = data.astype(self._feature_dtype)
+        with self._guard():
+            if depth is not None:
+                if self._depth_ds is None:
+                    self._depth_ds = self._file.create_dataset(
+                        "depth", (self.num_frames, *depth.shape), np.float16, chunks=(1, *depth.shape),
+                        **self._depth_compression, **CHECKSUM,
+                    )
+                self._depth_ds[index] = depth.astype(np.float16)
+            for name, (data, stride) in (features or {}).items():
+                ds = self._feature_ds.get(name)
+                if ds is None:
+                    ds = self._file.create_dataset(
+                        f"features/{name}", (self.num_frames, *data.shape), self._feature_dtype,
+                        chunks=(1, *data.shape), **self._feature_compression, **CHECKSUM,
+                    )
+                    ds.attrs["stride"] = float(stride)
+                    self._feature_ds[name] = ds
+                ds[index] = data.astype(self._feature_dtype)
 
     def finish(
         self,
@@ -248,39 +396,45 @@ class ShardWriter:
         kind: DepthKind,
         norm: tuple[float, float],
     ) -> Path:
-        """Write the instance table and root attributes, close, and rename into place."""
+        """Write the instance table and root attributes, close, fsync, and rename into place."""
         if len(self._frame_numbers) != self.num_frames:
             raise ValueError(f"shard expects {self.num_frames} frames, got {len(self._frame_numbers)}")
         c = self._cols
         quantiles = _cat(c.quantiles, np.float32, (QUANTILES,))
         low, high = norm
-        g = self._file.create_group("instances")
-        g["frame"] = _cat(c.frame, np.int32)
-        g["track_id"] = _cat(c.track_id, np.int32)
-        g["box"] = _cat(c.box, np.float32, (4,))
-        g["class"] = _cat(c.cls, np.int32)
-        g["visibility"] = _cat(c.visibility, np.float32)
-        g["depth"] = _cat(c.depth, np.float32)
-        g["depth_median"] = _cat(c.depth_median, np.float32)
-        g["mask_pixels"] = _cat(c.mask_pixels, np.int32)
-        g["depth_hist"] = histograms(quantiles, low, high, kind).reshape(-1, HIST_BINS)
-        g["flags"] = _cat(c.flags, np.uint8)
-        f = self._file.create_group("frames")
-        counts = np.asarray(self._counts, np.int64)
-        f["frame"] = np.asarray(self._frame_numbers, np.int32)
-        f.create_dataset("image", data=np.asarray(self._images, dtype=object), dtype=h5py.string_dtype())
-        f["instance_start"] = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
-        f["instance_count"] = counts
-        for trainer in self._trainer:
-            trainer.finish()
-        root = self._file.attrs
-        root["schema_version"] = CURRENT_VERSION
-        root["profile"] = DEFAULT_PROFILE
-        root["depth_kind"] = kind.value
-        root["depth_norm_low"] = float(low)
-        root["depth_norm_high"] = float(high)
-        for key, value in attrs.items():
-            root[key] = json.dumps(value, sort_keys=True) if isinstance(value, (dict, list)) else value
-        self._file.close()
-        os.replace(self.partial_path, self.path)
+        with self._guard():
+            for name, data in (
+                ("frame", _cat(c.frame, np.int32)),
+                ("track_id", _cat(c.track_id, np.int32)),
+                ("box", _cat(c.box, np.float32, (4,))),
+                ("class", _cat(c.cls, np.int32)),
+                ("visibility", _cat(c.visibility, np.float32)),
+                ("depth", _cat(c.depth, np.float32)),
+                ("depth_median", _cat(c.depth_median, np.float32)),
+                ("mask_pixels", _cat(c.mask_pixels, np.int32)),
+                ("depth_hist", histograms(quantiles, low, high, kind).reshape(-1, HIST_BINS)),
+                ("flags", _cat(c.flags, np.uint8)),
+            ):
+                _put(self._file, f"instances/{name}", data)
+            counts = np.asarray(self._counts, np.int64)
+            _put(self._file, "frames/frame", np.asarray(self._frame_numbers, np.int32))
+            _put(self._file, "frames/image", *_strings(self._images))
+            _put(self._file, "frames/instance_start", np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64))
+            _put(self._file, "frames/instance_count", counts)
+            for trainer in self._trainer:
+                trainer.finish()
+            root = self._file.attrs
+            root["schema_version"] = CURRENT_VERSION
+            root["profile"] = DEFAULT_PROFILE
+            root["depth_kind"] = kind.value
+            root["depth_norm_low"] = float(low)
+            root["depth_norm_high"] = float(high)
+            for key, value in attrs.items():
+                root[key] = json.dumps(value, sort_keys=True) if isinstance(value, (dict, list)) else value
+            del root
+            self._release()
+            self._file.close()
+            fsync_file(self.partial_path)  # the data is on disk before the name says it is complete
+            os.replace(self.partial_path, self.path)
+        fsync_dir(self.path.parent)
         return self.path

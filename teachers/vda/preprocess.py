@@ -7,7 +7,7 @@ multiples of 14 (:func:`network_size`), normalised with the ImageNet mean and st
 channels-first. Output: depth maps are resized back to the frame size bilinearly with
 ``align_corners=True``.
 
-The DepTR-MOT trainer feeds VDA differently (``deptr-mot`` profile, ../shared/parity/deptr/SPEC.md
+The DepTR-MOT trainer feeds VDA differently (``deptr-mot`` profile, tests/data/parity/deptr/SPEC.md
 (c)): its own input frames in [0, 1], not normalised, resized by VDA's forward to the nearest
 multiples of 14 (:func:`trainer_network_input`).
 """

@@ -1,4 +1,4 @@
-"""labelgen.integrations.deptr against the DepTR-MOT parity vectors (../shared/parity/deptr).
+"""labelgen.integrations.deptr against the DepTR-MOT parity vectors (tests/data/parity/deptr).
 
 Arrays agree within ``max|a - b| <= 1e-4 * max|b|`` (SPEC.md, Tolerance).
 """
@@ -23,6 +23,7 @@ from labelgen.pipeline import RunConfig, run_dataset
 
 BOUND = 1e-4
 CLIPS = (1, 2)
+DENSE_CLIPS = (1,)  # tests/data keeps clip 2's dense arrays (input, layers) out: tests/data/README.md
 NATIVE_HW = (270, 480)
 ALIGNED_SHAPES = {"layer_2": (48, 34, 60), "layer_3": (96, 17, 30), "layer_4": (192, 9, 15)}  # ceil(270/s) x ceil(480/s)
 
@@ -48,7 +49,8 @@ def test_clip_sample_matches_the_authors_dataloader_and_targets(clip: int, raw: 
     assert sample["clip"] == clip - 1 and len(raw) == 2
     assert [t["frame"] for t in sample["targets"]] == expected[f"clip{clip}_frames"].tolist()
     assert sample["images"].dtype == torch.float32 and sample["images"].shape == (4, 3, *NATIVE_HW)
-    assert within_tolerance(sample["images"].numpy(), expected[f"clip{clip}_input"][0]) <= BOUND
+    if clip in DENSE_CLIPS:
+        assert within_tolerance(sample["images"].numpy(), expected[f"clip{clip}_input"][0]) <= BOUND
     targets = sample["targets"]
     boxes = torch.cat([t["boxes"] for t in targets]).numpy()
     depth = torch.cat([t["depth"] for t in targets]).numpy()
@@ -56,12 +58,12 @@ def test_clip_sample_matches_the_authors_dataloader_and_targets(clip: int, raw: 
     assert np.array_equal(torch.cat([t["track_ids"] for t in targets]).numpy(), expected[f"clip{clip}_inst_track_id"])
     assert within_tolerance(boxes, expected[f"clip{clip}_inst_box_cxcywh_norm"]) <= BOUND
     assert within_tolerance(depth[:, 0], expected[f"clip{clip}_inst_target"]) <= BOUND
-    for name in deptr_fixture.FEATURES:
+    for name in deptr_fixture.FEATURES if clip in DENSE_CLIPS else ():
         assert within_tolerance(sample["features"][name].numpy(), expected[f"clip{clip}_{name}"]) <= BOUND
     assert "layer_1" not in sample["features"]  # not stored in this shard
 
 
-@pytest.mark.parametrize("clip", CLIPS)
+@pytest.mark.parametrize("clip", DENSE_CLIPS)
 def test_loss_ready_features_match_the_resampled_expected_layers(clip: int, aligned: DeptrClipDataset, expected) -> None:
     features = aligned[clip - 1]["features"]
     for name in deptr_fixture.FEATURES:

@@ -1,4 +1,4 @@
-"""The VDA parity vectors in ../shared/parity/vda and the weight recipe of their README.
+"""The VDA parity vectors in tests/data/parity/vda and the weight recipe of their README.
 
 Shared by the VDA tests; ``state_dict()`` builds the recipe weights for the ViT-S model.
 """
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-PARITY_DIR = Path(__file__).resolve().parents[2] / ".." / "shared" / "parity" / "vda"
+PARITY_DIR = Path(__file__).resolve().parents[1] / "data" / "parity" / "vda"  # tests/data: the repository's copy
 RECIPE_SHA256 = "c9fc65582ee91fcf30ce7efa9ddf5531bd5e25b993a4792106bd832a2b9bf384"
 _TRANSPOSED = ("head.resize_layers.0.weight", "head.resize_layers.1.weight")  # stored as (in, out, kh, kw)
 

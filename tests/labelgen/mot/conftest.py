@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
-MOT17_MINI = Path(__file__).resolve().parents[3] / ".." / "shared" / "data" / "MOT17-mini"
+MOT17_MINI = Path(__file__).resolve().parents[2] / "data" / "MOT17-mini"  # tests/data, in the repository
 
 
 def frame_colour(i: int) -> tuple[int, int, int]:
@@ -112,7 +112,7 @@ def colour_of():
 
 @pytest.fixture
 def mot17_mini() -> Path:
-    """The real 4-frame MOT17 copy in ../shared/data (read-only); skips the test when absent."""
+    """The real 4-frame MOT17 copy in tests/data (read-only); skips the test when absent."""
     root = MOT17_MINI.resolve()
     if not (root / "train" / "MOT17-02-FRCNN" / "seqinfo.ini").is_file():
         pytest.skip(f"real test data not found at {root}")

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from labelgen.errors import DataError
-from labelgen.mot import Sequence
+from labelgen.errors import ConfigError, DataError
+from labelgen.mot import BoxFilter, Sequence
 from labelgen.mot import gt as gt_module
 from labelgen.mot.gt import read_gt
 
@@ -360,3 +360,189 @@ def test_every_drop_reason_is_counted_once(tmp_path, make_sequence):
     seq = open_seq(tmp_path, make_sequence, rows)
     assert seq.drops.counts == {"negative size": 1, "no image for frame": 1, "ignore flag": 1}
     assert seq.drops.total == 3 == seq.rows_total - seq.rows_kept
+
+
+# ---------------------------------------------------------------- column counts (issue 9, item 11)
+
+
+def gt_path_of(seq_dir: Path) -> Path:
+    return seq_dir / "gt" / "gt.txt"
+
+
+def test_six_column_gt_is_an_error_naming_file_line_and_the_opt_in(tmp_path, make_sequence):
+    seq_dir = make_sequence(tmp_path, "S", 2, gt_text="1,1,0,0,10,10\n2,1,1,1,10,10\n")
+    with pytest.raises(DataError) as err:
+        Sequence.open(seq_dir)
+    path = gt_path_of(seq_dir)
+    assert (err.value.path, err.value.line) == (path, 1)
+    assert str(err.value) == (
+        f"{path}:1: expected at least 9 comma-separated columns (frame,id,x,y,w,h,flag,class,visibility), "
+        "got 6: '1,1,0,0,10,10'; a 6-column file (det-style or a truncated export) has no flag/class/visibility: "
+        "pass --gt-columns 6 (BoxFilter(gt_columns=6)) to read the missing columns as 1"
+    )
+
+
+def test_six_column_gt_is_read_as_flag_class_visibility_one_when_asked(tmp_path, make_sequence):
+    seq_dir = make_sequence(tmp_path, "S", 2, gt_text="1,1,0,0,10,10\n2,1,1,1,10,10\n")
+    seq = Sequence.open(seq_dir, BoxFilter(gt_columns=6))
+    assert seq.rows_kept == 2 and seq.classes_seen == {1: 2}
+    assert seq.boxes(2).visibility.tolist() == [1.0]
+
+
+@pytest.mark.parametrize("ncols, missing", [(7, "class/visibility"), (8, "visibility")])
+def test_seven_and_eight_column_gt_need_the_opt_in_too(tmp_path, make_sequence, ncols, missing):
+    line = ",".join(["1", "1", "0", "0", "10", "10", "1", "3"][:ncols])
+    seq_dir = make_sequence(tmp_path, "S", 1, gt_text=f"# exported\n{line}\n")
+    with pytest.raises(DataError) as err:
+        Sequence.open(seq_dir)
+    assert err.value.line == 2
+    assert f"got {ncols}: {line!r}; a {ncols}-column file" in str(err.value) and f"has no {missing}:" in str(err.value)
+    assert f"--gt-columns {ncols}" in str(err.value)
+    seq = Sequence.open(seq_dir, BoxFilter(gt_columns=ncols))
+    assert seq.rows_kept == 1
+    assert seq.boxes(1).cls.tolist() == [3 if ncols == 8 else 1]
+
+
+def test_gt_columns_is_a_minimum_nine_columns_still_read_fully(tmp_path, make_sequence):
+    seq_dir = make_sequence(tmp_path, "S", 1, gt_rows=[(1, 1, 0, 0, 10, 10, 1, 7, 0.5)])
+    seq = Sequence.open(seq_dir, BoxFilter(gt_columns=6))
+    assert seq.boxes(1).cls.tolist() == [7] and seq.boxes(1).visibility.tolist() == [0.5]
+
+
+def test_a_short_line_among_nine_column_lines_names_that_line(tmp_path, make_sequence):
+    seq_dir = make_sequence(tmp_path, "S", 2, gt_text="1,1,0,0,10,10,1,1,1\n2,1,0,0,10,10\n")
+    with pytest.raises(DataError) as err:
+        Sequence.open(seq_dir)
+    assert err.value.line == 2 and "got 6 columns, expected 9 like the first line" in str(err.value)
+
+
+def test_mot15_style_ten_columns_with_minus_ones_still_work(tmp_path, make_sequence):
+    seq_dir = make_sequence(tmp_path, "S", 2, gt_text="1,1,1367,3,73,25,1,-1,-1,-1\n2,1,1,1,10,10,1,-1,-1,-1\n", width=1920, height=1080)
+    seq = Sequence.open(seq_dir)
+    assert seq.rows_kept == 2 and seq.classes_seen == {-1: 2}
+    assert seq.boxes(1).visibility.tolist() == [-1.0]
+
+
+@pytest.mark.parametrize("value", [5, 10, 0, 6.5])
+def test_box_filter_gt_columns_is_checked(value):
+    with pytest.raises(ConfigError, match=r"gt_columns=.* must be 6, 7, 8 or 9"):
+        BoxFilter(gt_columns=value)
+
+
+@pytest.mark.parametrize("name, value", [("min_size", -1.0), ("min_size", float("nan")), ("min_visibility", float("inf"))])
+def test_box_filter_sizes_are_checked(name, value):
+    with pytest.raises(ConfigError, match=f"{name}=.* must be a finite number >= 0"):
+        BoxFilter(**{name: value})
+
+
+def test_gt_columns_only_enters_the_description_when_set():
+    assert "gt_columns" not in BoxFilter().describe()  # existing shards keep their configuration hash
+    assert BoxFilter(gt_columns=6).describe()["gt_columns"] == 6
+
+
+def test_cli_datasets_six_columns_error_and_opt_in(tmp_path, make_sequence):
+    from click.testing import CliRunner
+
+    from labelgen.cli import main
+
+    seq_dir = make_sequence(tmp_path, "S", 2, gt_text="1,1,0,0,10,10\n")
+    res = CliRunner().invoke(main, ["datasets", str(tmp_path)])
+    assert res.exit_code == 2
+    assert f"error: {gt_path_of(seq_dir)}:1: expected at least 9 comma-separated columns" in res.output
+    assert "--gt-columns 6" in res.output and "Traceback" not in res.output
+    res = CliRunner().invoke(main, ["datasets", str(tmp_path), "--gt-columns", "6"])
+    assert res.exit_code == 0, res.output
+    assert "1 total, 1 kept in 1 frames" in res.output
+    res = CliRunner().invoke(main, ["datasets", str(tmp_path), "--gt-columns", "5"])
+    assert res.exit_code == 2 and "--gt-columns" in res.output
+
+
+def test_cli_run_takes_gt_columns_too(tmp_path, make_sequence):
+    from click.testing import CliRunner
+
+    from labelgen.cli import main
+
+    make_sequence(tmp_path / "data", "S", 3, gt_text="1,1,5,5,20,20\n2,1,5,5,20,20\n3,1,5,5,20,20\n")
+    args = ["run", str(tmp_path / "data"), "--out", str(tmp_path / "out"), "--depth", "groundplane", "--segmenter", "box"]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code != 0 and "expected at least 9 comma-separated columns" in res.output
+    assert not (tmp_path / "out" / "S.h5").exists()
+    res = CliRunner().invoke(main, args + ["--gt-columns", "6"])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "out" / "S.h5").is_file()
+
+
+# ---------------------------------------------------------------- values that would be silently wrong
+
+
+def test_fractional_flag_is_an_error_not_a_silent_zero(tmp_path):
+    # det.txt's confidence where the flag goes: int() would make 0.98 an ignore flag.
+    path = write_gt(tmp_path, "1,-1,10,10,5,5,0.98,-1,-1,-1\n")
+    with pytest.raises(DataError) as err:
+        read_gt(path)
+    assert str(err.value) == f"{path}:1: flag must be an integer (a detection file's confidence?): '1,-1,10,10,5,5,0.98,-1,-1,-1'"
+
+
+def test_fractional_class_is_an_error(tmp_path):
+    path = write_gt(tmp_path, "1,1,10,10,5,5,1,1,1\n2,1,10,10,5,5,1,2.5,1\n")
+    with pytest.raises(DataError, match=r"gt\.txt:2: class must be an integer"):
+        read_gt(path)
+
+
+@pytest.mark.parametrize("column, name", [(0, "frame"), (1, "track id"), (7, "class")])
+@pytest.mark.parametrize("value", ["2147483648", "-3000000000", "1e20"])
+def test_values_beyond_int32_are_errors_not_wrapped(tmp_path, column, name, value):
+    cells = ["1", "1", "0", "0", "5", "5", "1", "1", "1"]
+    cells[column] = value
+    path = write_gt(tmp_path, "1,2,0,0,5,5,1,1,1\n" + ",".join(cells) + "\n")
+    with pytest.raises(DataError) as err:
+        read_gt(path)
+    assert err.value.line == 2 and f"{name} " in str(err.value) and "is out of range (at most 2147483647 in magnitude)" in str(err.value)
+
+
+@pytest.mark.parametrize("cell", ["1_0", "\u0661", "0x10", "1d5"])
+def test_numbers_python_would_take_but_numpy_refuses_are_located(tmp_path, cell):
+    path = write_gt(tmp_path, f"1,1,0,0,5,5,1,1,1\n2,1,0,0,{cell},5,1,1,1\n")
+    with pytest.raises(DataError) as err:
+        read_gt(path)
+    assert str(err.value) == f"{path}:2: column 5 is not a number: {cell!r}"
+
+
+def test_form_feed_does_not_shift_line_numbers(tmp_path):
+    # str.splitlines() would count \f and \x1c as line breaks; an editor does not.
+    path = write_gt(tmp_path, "1,1,0,0,5,5,1,1,1\f\n2,1,0,0,5,5,1,1,1\n3,1,x,0,5,5,1,1,1\n")
+    with pytest.raises(DataError) as err:
+        read_gt(path)
+    assert err.value.line == 3
+
+
+def test_negative_track_id_dropped_counted_and_reported(tmp_path, make_sequence):
+    rows = [(1, 1, 0, 0, 10, 10, 1, 1, 1), (1, -1, 0, 0, 10, 10, 1, 1, 1), (2, -1, 5, 5, 10, 10, 1, 1, 1), (2, 0, 1, 1, 5, 5, 1, 1, 1)]
+    seq = open_seq(tmp_path, make_sequence, rows)
+    assert seq.drops.counts == {"negative track id": 2}
+    assert seq.summary()["problems"] == [
+        f"{gt_of(seq)}:2: negative track id (gt ids are >= 0; -1 marks an untracked detection), row dropped (2 rows)"
+    ]
+    assert seq.boxes(2).track_id.tolist() == [0]
+
+
+def test_duplicates_are_exact_even_for_large_ids(tmp_path, make_sequence):
+    # The old (frame << 32) + id key made frame 1, id 2**32 - 1 ... collide; ids are now compared as pairs.
+    rows = [(1, 2147483647, 0, 0, 10, 10, 1, 1, 1), (2, 2147483647, 0, 0, 10, 10, 1, 1, 1), (1, 0, 0, 0, 10, 10, 1, 1, 1)]
+    seq = open_seq(tmp_path, make_sequence, rows)
+    assert seq.rows_kept == 3 and seq.drops.counts == {}
+
+
+@pytest.mark.parametrize(
+    "box",
+    [
+        (5, 5, 1e-7, 10),  # float32 rounds 5 + 1e-7 back to 5: no pixel column
+        (64 - 1e-9, 5, 10, 10),  # starts a hair left of the right edge
+        (5, 48, 10, 10),  # on the bottom edge
+    ],
+)
+def test_slivers_without_a_pixel_are_dropped_as_zero_area(tmp_path, make_sequence, box):
+    rows = [(1, 1, 0, 0, 10, 10, 1, 1, 1), (1, 2, *box, 1, 1, 1)]
+    seq = open_seq(tmp_path, make_sequence, rows)
+    assert seq.drops.counts == {"outside image or zero area": 1}
+    assert seq.boxes(1).track_id.tolist() == [1]

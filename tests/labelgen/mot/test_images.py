@@ -149,3 +149,27 @@ def test_jpeg_with_bytes_after_the_end_marker_is_fine(tmp_path, write_jpeg):
     path = tmp_path / "000001.jpg"
     path.write_bytes(good + b"\x00" * 1000)  # some writers pad after FFD9
     assert load_rgb(path).shape == (48, 64, 3)
+
+
+def test_empty_png_is_a_data_error_not_an_opencv_assertion(tmp_path):
+    path = tmp_path / "000001.png"
+    path.write_bytes(b"")
+    with pytest.raises(DataError) as err:
+        load_rgb(path)
+    assert str(err.value) == f"{path}: empty image file (0 bytes)"
+
+
+def test_opencv_errors_become_data_errors(tmp_path, write_jpeg, monkeypatch):
+    import cv2
+
+    import labelgen.mot.images as images
+
+    path = write_jpeg(tmp_path / "000001.png", 8, 8)
+
+    def refuse(*args, **kwargs):
+        raise cv2.error("OpenCV(5.1.0) loadsave.cpp:1: error: (-215:Assertion failed) too big in function 'imdecode_'")
+
+    monkeypatch.setattr(images.cv2, "imdecode", refuse)
+    with pytest.raises(DataError) as err:
+        load_rgb(path)
+    assert err.value.path == path and str(err.value).startswith(f"{path}: cannot decode image: OpenCV")

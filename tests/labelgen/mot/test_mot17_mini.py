@@ -1,4 +1,4 @@
-"""The real 4-frame MOT17-02 copy in ../shared/data/MOT17-mini: exact counts (read-only use)."""
+"""The real 4-frame MOT17-02 copy in tests/data/MOT17-mini: exact counts (read-only use)."""
 
 from __future__ import annotations
 

@@ -240,3 +240,18 @@ def test_extension_match_ignores_case(tmp_path, make_sequence):
     seq_dir = make_sequence(tmp_path, "S", 2, ext=".JPG", seqinfo={"imExt": ".jpg"})
     seq = Sequence.open(seq_dir)
     assert [p.name for p in seq.image_paths] == ["000001.JPG", "000002.JPG"]
+
+
+@pytest.mark.parametrize("key, raw", [("imWidth", "1048577"), ("imHeight", "1e30"), ("seqLength", "2147483648")])
+def test_sizes_beyond_any_camera_are_rejected(tmp_path, key, raw):
+    # 1e30 pixels wide would overflow the int32 pixel maths of every box later, far from the cause.
+    path = write(tmp_path, with_line(key, f"{key}={raw}"))
+    with pytest.raises(DataError) as err:
+        read_seqinfo(path)
+    assert err.value.path == path and f"{key}={raw!r} is too large (at most" in str(err.value)
+
+
+def test_the_largest_sizes_are_accepted(tmp_path):
+    text = with_line("imWidth", "imWidth=1048576")
+    info = read_seqinfo(write(tmp_path, text))
+    assert info.width == 1 << 20

@@ -432,3 +432,12 @@ def test_negative_visibility_is_kept_unless_a_threshold_is_asked(tmp_path, make_
     path = make_sequence(tmp_path, "S", 1, gt_rows=rows)
     assert Sequence.open(path).rows_kept == 2
     assert Sequence.open(path, BoxFilter(min_visibility=0.1)).rows_kept == 1
+
+
+def test_image_names_beyond_int32_frame_numbers_are_an_error(tmp_path, make_sequence):
+    # Millisecond timestamps as names would be stored as wrapped int32 frame numbers.
+    seq_dir = make_sequence(tmp_path, "S", 2, image_names=[1609459200123, 1609459200156], gt_rows=[row(1, 1)])
+    with pytest.raises(DataError) as err:
+        Sequence.open(seq_dir)
+    assert err.value.path == seq_dir / "img1"
+    assert "image names are numbers up to 1609459200156 (timestamps?)" in str(err.value)

@@ -1,4 +1,4 @@
-"""The DepTR-MOT parity vectors of ../shared/parity/deptr as a MOT sequence labelgen can read.
+"""The DepTR-MOT parity vectors of tests/data/parity/deptr as a MOT sequence labelgen can read.
 
 ``parity_sequence(root)`` lays out ``root/train/DEPTR-PARITY`` with the 8 frames (img1/*.png),
 the gt rows, a seqinfo.ini and the given per-box masks in the ``file`` segmenter's npz format.
@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-PARITY_DIR = Path(__file__).resolve().parents[3] / ".." / "shared" / "parity" / "deptr"
+PARITY_DIR = Path(__file__).resolve().parents[2] / "data" / "parity" / "deptr"  # tests/data: the repository's copy, trimmed
 NAME = "DEPTR-PARITY"
 FEATURES = ("layer_2", "layer_3", "layer_4")
 

@@ -1,4 +1,4 @@
-"""The deptr-mot profile against what the DepTR-MOT training code computes online (../shared/parity/deptr).
+"""The deptr-mot profile against what the DepTR-MOT training code computes online (tests/data/parity/deptr).
 
 Every array within ``max|a - b| <= 1e-4 * max|b|`` (SPEC.md, Tolerance).
 """
@@ -24,6 +24,7 @@ from teachers.vda.preprocess import trainer_network_input
 
 BOUND = 1e-4
 CLIPS = (1, 2)
+DENSE_CLIPS = (1,)  # tests/data keeps clip 2's dense arrays (input, vit_input, depth, layers) out: tests/data/README.md
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +46,7 @@ def vda(vda_checkpoint: Path):
     return VideoDepthAnythingTeacher(checkpoint=vda_checkpoint)
 
 
-@pytest.mark.parametrize("clip", CLIPS)
+@pytest.mark.parametrize("clip", DENSE_CLIPS)
 def test_trainer_input_and_vit_input(clip: int, expected, frames) -> None:
     images = np.stack([frames[int(f)] for f in expected[f"clip{clip}_frames"]])
     batch = trainer_frames(images, (270, 480))
@@ -67,7 +68,7 @@ def test_trainer_frames_stretch_matches_torch_bilinear(frames) -> None:
     assert np.array_equal(got, reference.numpy())
 
 
-@pytest.mark.parametrize("clip", CLIPS)
+@pytest.mark.parametrize("clip", DENSE_CLIPS)
 def test_clip_depth_and_features(clip: int, expected, vda) -> None:
     batch = expected[f"clip{clip}_input"][0]
     frames = [int(f) for f in expected[f"clip{clip}_frames"]]
@@ -109,6 +110,8 @@ def test_shard_targets_features_and_depth(clip: int, deptr_parity_shard: Path, e
         assert np.array_equal(inst["track_id"][rows["instance"]], expected[f"clip{clip}_inst_track_id"])
         assert within_tolerance(rows["depth"], expected[f"clip{clip}_inst_target"]) <= BOUND
         assert np.array_equal(trainer.mask_area[rows["instance"]], expected[f"clip{clip}_inst_mask_area"])
+        if clip not in DENSE_CLIPS:
+            return
         frame_rows = shard.clip_rows[clip - 1]
         for name in deptr_fixture.FEATURES:
             raw = np.stack([trainer.feature(name, r, "features") for r in frame_rows])
