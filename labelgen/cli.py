@@ -25,7 +25,8 @@ EXIT_STORAGE = 3  # output storage failed: disk full, quota exceeded, file size 
 _EXIT_CODES_EPILOG = """\b
 Exit codes:
   0    success
-  1    run: a sequence failed (the others were done); validate: a shard is invalid
+  1    run: a sequence failed (the others were done); validate: a shard is invalid;
+       qa: a --fail-on rule is broken
   2    usage, configuration or data error (one line naming the option or file)
   3    output storage failed: disk full, quota exceeded or file size limit; the run stops
        there (every later shard would fail the same way) and removes its temp file
