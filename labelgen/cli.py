@@ -274,7 +274,11 @@ def teachers() -> None:
 @click.option("--device", default="cpu", show_default=True, type=click.Choice(["cpu", "cuda"]), help="Where teachers run.")
 @click.option("--depth-compression", default="gzip", show_default=True, type=click.Choice(["gzip", "lzf", "none"]), help="HDF5 compression of --save-depth maps (gzip and lzf need no plugin).")
 @click.option("--feature-compression", default="none", show_default=True, type=click.Choice(["gzip", "lzf", "none"]), help="HDF5 compression of feature maps (float16 features barely compress; gzip reads ~10x slower).")
-@click.option("--feature-dtype", default="float16", show_default=True, type=click.Choice(["float16", "float32"]), help="Storage type of feature maps (float32: exact teacher output, twice the bytes).")
+@click.option("--feature-dtype", default="float16", show_default=True, type=click.Choice(["float16", "float32", "bfloat16", "int8"]),
+              help="Storage type of feature maps; readers decode every one to float32 (schemas/shard_v2.md, 'Feature "
+                   "encodings'). float32: exact teacher output, twice the bytes; bfloat16: float32's range, 2^-8 relative "
+                   "error, in a uint16 dataset; int8: half of float16's bytes, symmetric per (frame, channel) with a float32 "
+                   "scale beside the data (per-token cosine to float32 >= 0.9999 on VDA-S maps).")
 @click.option("--decode-workers", type=int, default=2, show_default=True, help="Threads decoding the next window's images while the teacher runs (0: none).")
 @click.option("--profile", default="default", show_default=True, type=click.Choice(["default", "deptr-mot"]),
               help="Whose conventions the supervision follows. default: labelgen's B/S windows stitched into one depth "
@@ -293,11 +297,21 @@ def teachers() -> None:
 @click.option("--wait", "wait_for_locks", is_flag=True,
               help="Wait for shards another labelgen run is writing (default: skip them with a message naming that run).")
 @click.option("--summary-json", type=click.Path(path_type=Path), help="Also write the run summary as JSON here.")
+@click.option("--shard", "shard", metavar="I/N",
+              help="Label only task I's share of N (0-based: 0/N .. N-1/N cover every sequence once, balanced by frames), "
+                   "for job arrays: Slurm --array=0-<N-1> with --shard $SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT.")
+@click.option("--executor", default="local", show_default=True, type=click.Choice(["local", "ray"]),
+              help="local: sequences one after another in this process. ray: on Ray actors, one per GPU (or --workers "
+                   "CPU actors), longest sequences first, each actor writing its shards (needs: pip install \"labelgen[ray]\").")
+@click.option("--ray-address", metavar="ADDR",
+              help="ray: the cluster to use ('auto': the running one, or host:port); default $RAY_ADDRESS if set, else a new local instance.")
+@click.option("--workers", type=int, help="ray: number of actors (default: one per GPU with --device cuda, else one per CPU).")
+@click.option("--gpus-per-worker", type=float, help="ray: GPUs per actor with --device cuda (default 1; 0.5 puts two actors on a GPU).")
 @_filter_options
 def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, keep_overlaps, device,
         depth_compression, feature_compression, feature_dtype, decode_workers, profile, clip_length, clip_interval, trainer_inputs,
-        feature_format, force, verify_images, wait_for_locks, summary_json, seqmap, sequences, keep_ignored, classes,
-        min_visibility, min_size, strict) -> None:
+        feature_format, force, verify_images, wait_for_locks, summary_json, shard, executor, ray_address, workers,
+        gpus_per_worker, seqmap, sequences, keep_ignored, classes, min_visibility, min_size, strict) -> None:
     """Write soft depth labels (and teacher features) for every sequence under ROOT.
 
     Sequences without gt (test splits) are skipped with a message. A shard on disk is skipped
@@ -308,8 +322,10 @@ def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, k
     a shard another run is writing is skipped with a message, or waited for with --wait. Two
     sequences of one name in two splits are an error (label each split into its own --out).
     """
+    from labelgen.executors import parse_shard
     from labelgen.pipeline import RunConfig, run_dataset, summary_dict
 
+    shard = parse_shard(shard) if shard is not None else None
     config = RunConfig(
         depth=depth,
         segmenter=segmenter,
@@ -331,7 +347,8 @@ def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, k
     summary = run_dataset(
         root, out_dir, config, device=device, seqmap=seqmap, sequences=_names(sequences),
         strict=strict, force=force, decode_workers=decode_workers, progress=sys.stderr.isatty() or log.isEnabledFor(logging.INFO),
-        verify_images=verify_images, wait_for_locks=wait_for_locks,
+        verify_images=verify_images, wait_for_locks=wait_for_locks, shard=shard, executor=executor,
+        ray_address=ray_address, workers=workers, gpus_per_worker=gpus_per_worker,
     )
     for result in summary.results:
         if result.status != "done":
@@ -413,12 +430,13 @@ def inspect(shard: Path) -> None:
             for kind in ("aligned", "features"):
                 for feature in trainer.feature_names(kind):
                     ds = trainer.group[f"{kind}/{feature}"]
-                    click.echo(f"               {kind} {feature} {tuple(ds.shape)} {ds.dtype}")
+                    click.echo(f"               {kind} {feature} {tuple(ds.shape)} {ds.attrs.get('encoding', ds.dtype)}")
         if s.has_depth:
             click.echo(f"  depth maps   {tuple(s.h5['depth'].shape)} float16")
         for name in s.feature_names:
             ds = s.h5[f"features/{name}"]
-            click.echo(f"  feature      {name} {tuple(ds.shape)} float16, stride {s.feature_stride(name):g}, {ds.compression or 'uncompressed'}")
+            encoding = ds.attrs.get("encoding", str(ds.dtype))
+            click.echo(f"  feature      {name} {tuple(ds.shape)} {encoding}, stride {s.feature_stride(name):g}, {ds.compression or 'uncompressed'}")
         click.echo(f"  file size    {shard.stat().st_size / 1e6:.2f} MB ({shard.stat().st_size / max(s.num_frames, 1) / 1e3:.1f} kB per frame)")
 
 

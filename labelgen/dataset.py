@@ -19,7 +19,8 @@ A sample is ``{"sequence": str, "shard": str, "frames": [frame, ...]}``; with
 * ``depth``, ``depth_median`` (N,) float32 in units of the shard's ``depth_kind`` (NaN = no
   valid depth); ``depth_norm`` (N,) float32 in [0, 1], 0 = near, with the sequence's constants;
 * ``depth_hist`` (N, 10) float32; ``mask_pixels`` (N,) int32; ``flags`` (N,) uint8;
-* ``features``: ``{name: (C, h, w) float16}`` for the names asked for;
+* ``features``: ``{name: (C, h, w) float32}`` for the names asked for, decoded from whatever
+  ``--feature-dtype`` stored (float16, float32, bfloat16, int8);
 * ``depth_map`` (only with ``depth_maps=True``): (h, w) float32 teacher depth;
 * ``sequence``, ``frame`` (gt frame number), ``frame_index`` (row in the shard), ``image_path``
   (relative to the sequence folder), ``orig_size`` and ``size`` (2,) int64 (height, width)
@@ -83,7 +84,7 @@ from labelgen.errors import ConfigError, ShardError
 from labelgen.shard.reader import ImageRoot, find_sequence_dir, image_size
 from labelgen.labels import normalise
 from labelgen.mot.images import load_rgb
-from labelgen.shard.reader import open_shard, read_dataset
+from labelgen.shard.reader import decode_feature, open_shard, read_dataset
 from teachers.base import DepthKind
 
 LABEL_COLUMNS = (
@@ -349,7 +350,7 @@ class ShardWindowDataset(Dataset):
             out.update(self._dfine_targets(shard, row, lab, boxes, size))
         else:
             out.update(self._labelgen_targets(idx, lab, boxes, size))
-        out["features"] = {name: self._map(read_dataset(h5, f"features/{name}", row), plan) for name in self.features}
+        out["features"] = {name: self._map(decode_feature(h5, f"features/{name}", row), plan) for name in self.features}
         if self.depth_maps:
             out["depth_map"] = self._map(read_dataset(h5, "depth", row).astype(np.float32), plan)
         if self.images:

@@ -16,6 +16,7 @@ histogram is read off their piecewise-linear CDF at the end (error below 1 / (QU
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -63,6 +64,72 @@ def resize_depth(depth: np.ndarray, width: int, height: int) -> np.ndarray:
     if depth.shape == (height, width):
         return depth.astype(np.float32, copy=False)
     return cv2.resize(depth.astype(np.float32, copy=False), (width, height), interpolation=cv2.INTER_LINEAR)
+
+
+@functools.lru_cache(maxsize=32)
+def _linear_taps(source: int, target: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """OpenCV's INTER_LINEAR sampling of one axis, ``source`` -> ``target`` samples: for each
+    target sample the two source samples and their float32 weights (centres aligned, clamped at
+    the edges). The positions are computed in float64, as OpenCV does for float images."""
+    position = (np.arange(target) + 0.5) * (1.0 / (target / source)) - 0.5
+    first = np.floor(position).astype(np.int64)
+    frac = position - first
+    frac[first < 0] = 0.0
+    first[first < 0] = 0
+    beyond = first >= source - 1
+    frac[beyond] = 0.0
+    first[beyond] = source - 1
+    second = np.minimum(first + 1, source - 1)
+    taps = (first, second, (1.0 - frac).astype(np.float32), frac.astype(np.float32))
+    for array in taps:
+        array.flags.writeable = False
+    return taps
+
+
+def resize_depth_regions(
+    depth: np.ndarray, width: int, height: int, regions: np.ndarray, crops: bool | None = None
+) -> np.ndarray:
+    """:func:`resize_depth` computed only where it is read: inside ``regions`` ((N, 4) int32
+    x0, y0, x1, y1 on the (height, width) grid, as :func:`compute_labels` takes them).
+
+    Returns an (height, width) float32 map equal to ``resize_depth(depth, width, height)`` (to
+    float32 rounding, ~1e-7 relative) on every pixel of every region and 0 elsewhere. Each region
+    is interpolated separably from the teacher-resolution rows and columns it needs. Per region
+    that costs a fixed ~25 us plus ~2 ns per pixel, against ~0.5 ns per pixel of the whole frame
+    for OpenCV's full resize (measured on a 2-core x86 machine, 1080p): when the regions would
+    cost more (:func:`crops_are_cheaper`), the whole map is resized instead, giving the same values;
+    ``crops`` True or False makes that choice.
+    """
+    if crops is None:
+        crops = crops_are_cheaper(regions, width, height)
+    if not crops or depth.shape == (height, width):
+        return resize_depth(depth, width, height)
+    depth = depth.astype(np.float32, copy=False)
+    col0, col1, col_w0, col_w1 = _linear_taps(depth.shape[1], width)
+    row0, row1, row_w0, row_w1 = _linear_taps(depth.shape[0], height)
+    out = np.zeros((height, width), np.float32)
+    for x0, y0, x1, y1 in regions.tolist():
+        if x1 <= x0 or y1 <= y0:
+            continue
+        r0, r1 = row0[y0:y1], row1[y0:y1]
+        low, high = int(r0[0]), int(r1[-1]) + 1
+        rows = depth[low:high]
+        # Horizontal pass on the source rows the region needs, then vertical: OpenCV's order.
+        across = rows[:, col0[x0:x1]] * col_w0[x0:x1] + rows[:, col1[x0:x1]] * col_w1[x0:x1]
+        view = out[y0:y1, x0:x1]
+        np.multiply(across[r0 - low], row_w0[y0:y1, None], out=view)
+        view += across[r1 - low] * row_w1[y0:y1, None]
+    return out
+
+
+def crops_are_cheaper(regions: np.ndarray, width: int, height: int) -> bool:
+    """Whether :func:`resize_depth_regions` should interpolate the regions one by one rather
+    than resize the whole frame: a region costs about as much as 50,000 pixels of a full resize
+    plus 4 per pixel of its own (see :func:`resize_depth_regions`)."""
+    if regions.shape[0] == 0:
+        return True
+    areas = (regions[:, 2] - regions[:, 0]).astype(np.int64) * (regions[:, 3] - regions[:, 1]).astype(np.int64)
+    return 50_000 * regions.shape[0] + 4 * int(np.clip(areas, 0, None).sum()) < width * height
 
 
 def valid_depth(values: np.ndarray, kind: DepthKind) -> np.ndarray:

@@ -12,7 +12,6 @@ import logging
 import os
 import tempfile
 import time
-from contextlib import closing
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -25,17 +24,17 @@ from labelgen import fingerprint as fp
 from labelgen.atomic import clean_up_dead_runs
 from labelgen.errors import ConfigError, LabelgenError
 from labelgen.lock import ShardLock, ShardLocked, describe_holder, is_locked, lock_path
-from labelgen.labels import FLAG_EMPTY_MASK, FLAG_SEGMENTER_FALLBACK, compute_labels, norm_constants, norm_sample, resize_depth
+from labelgen.labels import norm_constants
 from labelgen.mot import BoxFilter, Sequence, discover
 from labelgen.profiles import PROFILES
 from labelgen.profiles import deptr_mot
 from labelgen.profiles.deptr_mot import DEFAULT_FEATURES, DEFAULT_INPUTS, PROFILE, DeptrSettings
 from labelgen.shard.writer import COMPRESSIONS, FEATURE_DTYPES, ShardWriter
 from labelgen.clips import plan_training_clips
-from labelgen.windows import FrameCache, Stitcher, plan_windows
+from labelgen.windows import Stitcher, plan_windows
 from schemas import CURRENT_VERSION
 from teachers import registry
-from teachers.base import DepthTeacher, MaskSet, SegmentRequest, Segmenter, WindowInput
+from teachers.base import DepthTeacher, Segmenter
 
 log = logging.getLogger("labelgen")
 
@@ -107,8 +106,8 @@ class RunConfig:
             }
         payload = profile | {
             "schema_version": CURRENT_VERSION,
-            "depth": [depth_cls.name, {k: str(v) for k, v in depth_opts.items()}],
-            "segmenter": [seg_cls.name, {k: str(v) for k, v in seg_opts.items()}],
+            "depth": [depth_cls.name, _hashed_options(depth_cls, depth_opts)],
+            "segmenter": [seg_cls.name, _hashed_options(seg_cls, seg_opts)],
             "window": self.window,
             "stride": self.stride,
             "features": list(self.features),
@@ -120,6 +119,11 @@ class RunConfig:
             "box_filter": self.box_filter.describe(),
         }
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+
+def _hashed_options(cls: type, options: dict) -> dict[str, str]:
+    """A teacher's options as the config hash sees them: those that change labels (not batch sizes)."""
+    return {k: str(v) for k, v in options.items() if cls.options[k].affects_labels}
 
 
 @dataclass
@@ -338,13 +342,18 @@ def label_sequence(
     on_frame: Callable[[], None] | None = None,
     decode_workers: int = 2,
     input_fingerprint: str | None = None,
+    overlap: bool = True,
 ) -> SequenceResult:
     """Label every frame of ``seq`` and write the shard ``out_path`` (temp file, then rename).
 
-    ``decode_workers`` threads decode the next window's images while the teacher runs on the
-    current one (0: decode in this thread, when needed). ``input_fingerprint`` is the recorded
-    :mod:`labelgen.fingerprint` text (computed from ``seq`` and the teachers when None). It takes
-    no lock: :func:`run_dataset` holds the shard's lock around it.
+    The default profile runs :mod:`labelgen.engine`: with ``overlap`` the teacher works on the
+    next window while the current one is stitched, segmented, labelled and written, and
+    ``decode_workers`` threads decode the next window's images (0: the decode stage's own
+    thread); without, the same stages run one after another in this thread (same shard).
+    An exception of any stage is raised here with a note naming the sequence and the stage.
+    ``input_fingerprint`` is the recorded :mod:`labelgen.fingerprint` text (computed from ``seq``
+    and the teachers when None). It takes no lock: :func:`run_dataset` holds the shard's lock
+    around it.
     """
     started = time.perf_counter()
     if input_fingerprint is None:
@@ -367,75 +376,31 @@ def label_sequence(
             f"depth teacher '{depth_teacher.name}' offers no feature {', '.join(unknown)}; "
             f"it offers: {', '.join(offered) or 'none'}"
         )
-    windows = plan_windows(seq.num_frames, window, stride, policy)
-    width, height = seq.size
-    # Room for the current window and the next one's new frames, which are decoded ahead.
-    cache = FrameCache(lambda i: seq.frame_at(i).load_image(), capacity=window + stride + 1, workers=decode_workers)
-    stitcher = Stitcher(depth_teacher.kind, teacher_aligns=depth_teacher.aligns_windows)
-    samples: list[np.ndarray] = []
-    instances = flagged = 0
+    from labelgen import engine
+
+    job = engine.Job(
+        seq, depth_teacher, segmenter, plan_windows(seq.num_frames, window, stride, policy),
+        Stitcher(depth_teacher.kind, teacher_aligns=depth_teacher.aligns_windows),
+        features=tuple(config.features), feature_strides={name: offered[name] for name in config.features},
+        save_depth=config.save_depth, keep_overlaps=config.keep_overlaps,
+    )
     depth_teacher.start_sequence()
     with ShardWriter(
         out_path, seq.num_frames, config.depth_compression, config.feature_compression, config.feature_dtype
-    ) as writer, closing(cache):
-        for number, win in enumerate(windows):
-            images = np.stack([cache.get(i) for i in win.indices])
-            if number + 1 < len(windows):
-                cache.prefetch(windows[number + 1].indices)
-            frames = [seq.frame_at(i) for i in win.indices]
-            prediction = depth_teacher.predict(
-                WindowInput(images, [f.image_path for f in frames], [f.frame for f in frames], seq.path),
-                config.features,
+    ) as writer:
+        totals = engine.run(job, writer, on_frame, overlap=overlap, decode_workers=decode_workers)
+        with totals.clock("finish"):
+            writer.finish(
+                _common_attrs(seq, depth_teacher, segmenter, config_hash, input_fingerprint) | {
+                    "window": window,
+                    "stride": stride,
+                    "window_scale": np.asarray(job.stitcher.scales, np.float64),
+                    "window_shift": np.asarray(job.stitcher.shifts, np.float64),
+                },
+                depth_teacher.kind,
+                norm_constants(totals.samples),
             )
-            if prediction.kind != depth_teacher.kind:
-                raise LabelgenError(f"depth teacher '{depth_teacher.name}' returned kind {prediction.kind.value}, declared {depth_teacher.kind.value}")
-            for final in stitcher.add(win, prediction):
-                frame = seq.frame_at(final.index)
-                full = resize_depth(final.depth, width, height)
-                samples.append(norm_sample(final.depth, depth_teacher.kind))
-                boxes = frame.boxes
-                regions = boxes.regions(width, height)
-                request = SegmentRequest(
-                    image=cache.get(final.index),
-                    boxes=boxes.xywh,
-                    regions=regions,
-                    track_ids=boxes.track_id,
-                    image_path=frame.image_path,
-                    sequence_dir=seq.path,
-                    depth=full if segmenter.uses_depth else None,
-                    depth_kind=depth_teacher.kind,
-                )
-                if len(boxes):
-                    masks = segmenter.segment(request)
-                    masks.check_against(request)
-                else:
-                    masks = MaskSet([], np.zeros(0, bool))
-                labels = compute_labels(full, depth_teacher.kind, regions, masks, boxes.clipped, config.keep_overlaps)
-                instances += len(boxes)
-                flagged += int(np.count_nonzero(labels.flags & (FLAG_EMPTY_MASK | FLAG_SEGMENTER_FALLBACK)))
-                features = {
-                    name: (final.features[name], offered[name]) for name in config.features
-                }
-                writer.add_frame(
-                    frame.frame,
-                    str(frame.image_path.relative_to(seq.path)),
-                    boxes,
-                    labels,
-                    depth=final.depth if config.save_depth else None,
-                    features=features,
-                )
-                if on_frame is not None:
-                    on_frame()
-        writer.finish(
-            _common_attrs(seq, depth_teacher, segmenter, config_hash, input_fingerprint) | {
-                "window": window,
-                "stride": stride,
-                "window_scale": np.asarray(stitcher.scales, np.float64),
-                "window_shift": np.asarray(stitcher.shifts, np.float64),
-            },
-            depth_teacher.kind,
-            norm_constants(samples),
-        )
+    instances, flagged = totals.instances, totals.flagged
     return SequenceResult(
         seq.name, "done", path=out_path, frames=seq.num_frames, instances=instances,
         flagged=flagged, seconds=time.perf_counter() - started,
@@ -457,6 +422,11 @@ def run_dataset(
     decode_workers: int = 2,
     verify_images: bool = False,
     wait_for_locks: bool = False,
+    shard: tuple[int, int] | None = None,
+    executor: str = "local",
+    ray_address: str | None = None,
+    workers: int | None = None,
+    gpus_per_worker: float | None = None,
 ) -> RunSummary:
     """Label every sequence under ``root`` into ``out_dir/<sequence>.h5``.
 
@@ -472,23 +442,40 @@ def run_dataset(
     process is writing is skipped with a message naming that process, or with
     ``wait_for_locks`` waited for (and then skipped if that run left it current). With
     ``keep_going`` a failing sequence is reported and the others still run.
+
+    ``shard=(i, n)`` labels only task ``i`` (0-based) of ``n``'s share of the sequences, for job
+    arrays; ``executor="ray"`` labels them on Ray actors (``ray_address``, ``workers``,
+    ``gpus_per_worker``). Both are described in :mod:`labelgen.executors`.
     """
     from tqdm.auto import tqdm
 
+    from labelgen import executors
+
+    ray_options = executors.RayOptions(ray_address, workers, gpus_per_worker)
+    executors.check_executor(executor, device, ray_options)
+    if shard is not None:
+        shard = executors.check_shard(shard)
+    if executor == "ray":  # the workers may run elsewhere, in another folder
+        root, out_dir = Path(root).absolute(), Path(out_dir).absolute()
     out_dir = Path(out_dir)
     config_hash = config.config_hash()
     paths = discover(root, seqmap, sequences)
     summary = RunSummary()
     seqs: list[Sequence] = []
+    unopened: list[tuple[Path, LabelgenError]] = []
     for path in paths:
         try:
             seqs.append(Sequence.open(path, config.box_filter, strict=strict))
         except LabelgenError as exc:
             if not keep_going:
                 raise
-            log.error("%s", exc)
-            summary.results.append(SequenceResult(path.name, "failed", str(exc)))
+            unopened.append((path, exc))
     check_collisions([s for s in seqs if s.has_gt], out_dir)
+    if shard is not None:
+        seqs, unopened = _select_shard(Path(root), seqs, unopened, shard)
+    for path, exc in unopened:
+        log.error("%s", exc)
+        summary.results.append(SequenceResult(path.name, "failed", str(exc)))
     check_out_dir(out_dir)
     clean_up_dead_runs(out_dir)
     teachers = {
@@ -539,66 +526,139 @@ def run_dataset(
         _log_redo(seq, state)
     if not todo:
         return summary
+    ctx = _RunContext(out_dir, config, config_hash, device, force, verify_images, wait_for_locks, decode_workers, keep_going)
+    jobs = [_Job(seq, fingerprint, state) for seq, fingerprint, state in todo]
+
+    def warn_stand_ins(depth_teacher, segmenter) -> None:
+        warning = registry.stand_in_warning(depth_teacher, segmenter, [job.seq for job in jobs])
+        if warning is not None:
+            log.warning("%s", warning)
+
+    if executor == "ray":
+        warn_stand_ins(teachers["depth"][0], teachers["segmenter"][0])
+    total = sum(job.seq.num_frames for job in jobs)
+    if executor == "ray":
+        with tqdm(total=total, unit="frame", disable=not progress, dynamic_ncols=True) as bar:
+            summary.results += executors.run_ray(ctx, jobs, ray_options, bar)
+        return summary
+    depth_teacher, segmenter = _build_teachers(config, device)
+    warn_stand_ins(depth_teacher, segmenter)
+    with tqdm(total=total, unit="frame", disable=not progress, dynamic_ncols=True) as bar:
+        summary.results += executors.label_locally(ctx, jobs, (depth_teacher, segmenter), bar)
+    return summary
+
+
+@dataclass(frozen=True)
+class _RunContext:
+    """What labelling one sequence of a run needs besides the sequence and the teachers (sent
+    to every worker of :mod:`labelgen.executors`)."""
+
+    out_dir: Path
+    config: RunConfig
+    config_hash: str
+    device: str = "cpu"
+    force: bool = False
+    verify_images: bool = False
+    wait_for_locks: bool = False
+    decode_workers: int = 2
+    keep_going: bool = True
+
+
+@dataclass(frozen=True)
+class _Job:
+    """A sequence to label, its input fingerprint, and what the run found on disk for it."""
+
+    seq: Sequence
+    fingerprint: dict
+    first: ShardState
+
+
+def _build_teachers(config: RunConfig, device: str) -> tuple[DepthTeacher, Segmenter]:
+    """The run's teachers, built from their specs on ``device`` (a CUDA device torch cannot see
+    is a ConfigError)."""
     if device.startswith("cuda"):
         import torch
 
         if not torch.cuda.is_available():
             raise ConfigError(f"--device {device}: this torch ({torch.__version__}) sees no CUDA GPU")
-    depth_teacher = registry.build_depth(config.depth, device)
-    segmenter = registry.build_segmenter(config.segmenter, device)
-    warning = registry.stand_in_warning(depth_teacher, segmenter, [seq for seq, _, _ in todo])
-    if warning is not None:
-        log.warning("%s", warning)
-    total = sum(s.num_frames for s, _, _ in todo)
-    with tqdm(total=total, unit="frame", disable=not progress, dynamic_ncols=True) as bar:
-        for seq, fingerprint, first in todo:
-            bar.set_description(seq.name)
-            target = out_dir / shard_name(seq)
-            lock = ShardLock(
-                target, wait=wait_for_locks,
-                on_wait=lambda holder, name=seq.name: log.info("%s: waiting for the shard's lock, held by %s", name, holder),
-            )
-            try:
-                lock.acquire()
-            except ShardLocked as exc:
-                result = _locked(seq, target, exc.holder)
-                log.info("skip %s: %s", result.name, result.reason)
-                summary.results.append(result)
-                bar.update(seq.num_frames)
-                continue
-            try:
-                # Decided again under the lock: another run may have written it meanwhile.
-                state = shard_state(target, config_hash, fingerprint, verify_images)
-                if state.current and not force:
-                    result = SequenceResult(seq.name, "skipped", state.reason + " (written by another run meanwhile)", target)
-                    log.info("skip %s: %s", result.name, result.reason)
-                    summary.results.append(result)
-                    bar.update(seq.num_frames)
-                    continue
-                if state != first:
-                    _log_redo(seq, state)
-                if state.current:  # and --force
-                    state = ShardState(False, "up to date, redone as asked (--force)")
-                result = label_sequence(
-                    seq, depth_teacher, segmenter, config, target, config_hash, bar.update,
-                    decode_workers, fp.encode(fingerprint),
-                )
-                result.replaced, result.reason = state.replaced, state.reason
-                log.info(
-                    "done %s: %d frames, %d instances (%d flagged) in %.1fs",
-                    seq.name, result.frames, result.instances, result.flagged, result.seconds,
-                )
-            except ConfigError:
-                raise
-            except LabelgenError as exc:
-                if not keep_going:
-                    raise
-                log.error("failed %s: %s", seq.name, exc)
-                result = SequenceResult(seq.name, "failed", str(exc))
-            finally:
-                lock.release()
-            summary.results.append(result)
-    return summary
+    return registry.build_depth(config.depth, device), registry.build_segmenter(config.segmenter, device)
+
+
+def _label_job(
+    ctx: _RunContext,
+    job: _Job,
+    depth_teacher: DepthTeacher,
+    segmenter: Segmenter,
+    on_frame: Callable[[], None] | None = None,
+) -> SequenceResult:
+    """One sequence of a run, as every executor labels it: take the shard's lock (skip the
+    shard if another run holds it, or wait with ``--wait``), decide again under the lock, label
+    it, release the lock. A LabelgenError is the sequence's failure (raised without
+    ``keep_going``); a ConfigError or an OSError (storage) stops the run."""
+    seq, fingerprint, first = job.seq, job.fingerprint, job.first
+    target = ctx.out_dir / shard_name(seq)
+    lock = ShardLock(
+        target, wait=ctx.wait_for_locks,
+        on_wait=lambda holder, name=seq.name: log.info("%s: waiting for the shard's lock, held by %s", name, holder),
+    )
+    try:
+        lock.acquire()
+    except ShardLocked as exc:
+        result = _locked(seq, target, exc.holder)
+        log.info("skip %s: %s", result.name, result.reason)
+        return result
+    try:
+        # Decided again under the lock: another run may have written it meanwhile.
+        state = shard_state(target, ctx.config_hash, fingerprint, ctx.verify_images)
+        if state.current and not ctx.force:
+            result = SequenceResult(seq.name, "skipped", state.reason + " (written by another run meanwhile)", target)
+            log.info("skip %s: %s", result.name, result.reason)
+            return result
+        if state != first:
+            _log_redo(seq, state)
+        if state.current:  # and --force
+            state = ShardState(False, "up to date, redone as asked (--force)")
+        result = label_sequence(
+            seq, depth_teacher, segmenter, ctx.config, target, ctx.config_hash, on_frame,
+            ctx.decode_workers, fp.encode(fingerprint),
+        )
+        result.replaced, result.reason = state.replaced, state.reason
+        log.info(
+            "done %s: %d frames, %d instances (%d flagged) in %.1fs",
+            seq.name, result.frames, result.instances, result.flagged, result.seconds,
+        )
+    except ConfigError:
+        raise
+    except LabelgenError as exc:
+        if not ctx.keep_going:
+            raise
+        log.error("failed %s: %s", seq.name, exc)
+        result = SequenceResult(seq.name, "failed", str(exc))
+    finally:
+        lock.release()
+    return result
+
+
+def _select_shard(
+    root: Path, seqs: list[Sequence], unopened: list[tuple[Path, LabelgenError]], shard: tuple[int, int]
+) -> tuple[list[Sequence], list[tuple[Path, LabelgenError]]]:
+    """Task ``shard[0]`` of ``shard[1]``'s share (:func:`labelgen.executors.assign_shards`):
+    balanced by the frames to label; a sequence that did not open goes by a hash of its path."""
+    from labelgen import executors
+
+    index, count = shard
+    keys = [executors.shard_key(seq.path, root) for seq in seqs]
+    frames = [seq.num_frames if seq.has_gt and seq.rows_kept else 0 for seq in seqs]
+    tasks = executors.assign_shards(list(zip(keys, frames)), count)
+    mine = [seq for seq, task in zip(seqs, tasks) if task == index]
+    mine_unopened = [
+        (path, exc) for path, exc in unopened if executors.hash_shard(executors.shard_key(path, root), count) == index
+    ]
+    log.info(
+        "shard %d/%d: %d of %d sequences (%d of %d frames to label)", index, count, len(mine) + len(mine_unopened),
+        len(seqs) + len(unopened), sum(f for f, t in zip(frames, tasks) if t == index), sum(frames),
+    )
+    return mine, mine_unopened
 
 
 def _log_redo(seq: Sequence, state: ShardState) -> None:

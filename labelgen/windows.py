@@ -11,8 +11,10 @@ Windows (the paper's B frames every S frames):
 
 Stitching: where windows overlap and the depth kind is relative (affine-invariant), each new
 window is mapped onto the frames already stitched by a least-squares scale and shift fitted
-over the overlapping frames, then the overlap is cross-faded linearly from the old values to
-the new. Metric and pseudo kinds are not rescaled (scale 1, shift 0) but still cross-faded.
+over the overlapping frames (sampled on a fixed, regular grid of ``FIT_GRID`` x ``FIT_GRID``
+pixels of each frame: two parameters need no more), then the overlap is cross-faded linearly
+from the old values to the new. Metric and pseudo kinds are not rescaled (scale 1, shift 0) but
+still cross-faded.
 A teacher with ``aligns_windows`` stitches itself: the latest window's value wins.
 """
 
@@ -131,6 +133,17 @@ def fit_scale_shift(source: np.ndarray, target: np.ndarray) -> tuple[float, floa
     return scale, float(y_mean - scale * x_mean)
 
 
+#: Rows and columns of the regular grid of pixels the stitch's scale and shift are fitted on.
+FIT_GRID = 64
+
+
+def grid_indices(shape: tuple[int, ...], grid: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns of a regular ``grid`` x ``grid`` sample of an (h, w) map (all of them
+    along a side shorter than ``grid``), as :func:`labelgen.labels.norm_sample` samples."""
+    h, w = shape[-2:]
+    return np.linspace(0, h - 1, min(grid, h)).astype(int), np.linspace(0, w - 1, min(grid, w)).astype(int)
+
+
 @dataclass
 class FinalFrame:
     """A frame whose depth no later window will change."""
@@ -146,6 +159,7 @@ class Stitcher:
 
     kind: DepthKind
     teacher_aligns: bool = False
+    fit_grid: int | None = FIT_GRID  # None: fit on every pixel of the overlap
     scales: list[float] = field(default_factory=list)
     shifts: list[float] = field(default_factory=list)
     _depth: dict[int, np.ndarray] = field(default_factory=dict)
@@ -164,13 +178,18 @@ class Stitcher:
         raw = {i: prediction.depth[slot] for i, slot in first_slot.items()}
         scale, shift = 1.0, 0.0
         if overlap and self.kind.is_relative and not self.teacher_aligns:
-            source = np.stack([raw[i] for i in overlap])
-            target = np.stack([self._depth[i] for i in overlap])
+            if self.fit_grid is None:
+                source = np.stack([raw[i] for i in overlap])
+                target = np.stack([self._depth[i] for i in overlap])
+            else:
+                grid = np.ix_(*grid_indices(prediction.depth.shape, self.fit_grid))
+                source = np.stack([raw[i][grid] for i in overlap])
+                target = np.stack([self._depth[i][grid] for i in overlap])
             scale, shift = fit_scale_shift(source, target)
         self.scales.append(scale)
         self.shifts.append(shift)
         for position, index in enumerate(overlap):
-            new = (raw[index] * np.float32(scale) + np.float32(shift)).astype(np.float32)
+            new = (raw[index] * np.float32(scale) + np.float32(shift)).astype(np.float32, copy=False)
             if self.teacher_aligns:
                 self._depth[index] = new
             else:
@@ -178,7 +197,7 @@ class Stitcher:
                 self._depth[index] = (1 - alpha) * self._depth[index] + alpha * new
         for index, slot in first_slot.items():
             if index not in self._depth:
-                self._depth[index] = (raw[index] * np.float32(scale) + np.float32(shift)).astype(np.float32)
+                self._depth[index] = (raw[index] * np.float32(scale) + np.float32(shift)).astype(np.float32, copy=False)
             if index not in self._features:
                 self._features[index] = {name: f.data[slot] for name, f in prediction.features.items()}
         for index in sorted(i for i in self._depth if i < window.finalizes_before):

@@ -70,6 +70,9 @@ class Option:
     check: Callable[[Any], bool] | None = None
     check_text: str = ""
     required: bool = False
+    # False for options that change speed or memory only (batch sizes): they stay out of the run's
+    # config_hash, so changing them does not redo shards.
+    affects_labels: bool = True
 
     @property
     def placeholder(self) -> str:

@@ -43,7 +43,7 @@ class DepthAnythingV2Teacher(DepthTeacher):
             check=bool, check_text="a non-empty path or hub id",
         ),
         "input_size": Option(int, 518, "lower bound on the network input's short side (pixels)", min=PATCH),
-        "batch": Option(int, 8, "frames per forward pass", min=1),
+        "batch": Option(int, 8, "frames per forward pass", min=1, affects_labels=False),
     }
     # Network-input pixels per cell of each fusion output (patch 14; reassemble x4, x2, x1, x0.5).
     feature_strides: ClassVar[Mapping[str, float]] = {

@@ -6,6 +6,13 @@ low-resolution logits are upsampled to the frame size (bilinear, half-pixel cent
 SAM 2 post-processing does) one box at a time and only inside the box's region, then
 thresholded at logit 0, so no full-frame float mask is ever held for all boxes at once.
 
+:meth:`_PromptSegmenter.segment_many` takes several frames (e.g. a window's) and runs the image
+encoder on up to ``batch`` of them at once, then each frame's prompts as :meth:`segment` does;
+its masks are those of one :meth:`segment` call per frame. Masks are thresholded on the device
+and come back to the host as one bool copy per frame (pinned, non-blocking on CUDA);
+:meth:`_PromptSegmenter.segment_many_on_device` leaves them on the device as bool tensors (for
+:func:`labelgen.labels_torch.compute_labels_torch`).
+
 Preprocessing mirrors the SAM 2 transforms: RGB in [0, 1], resized (bilinear, antialiased) to
 the model's square input (1024 for the released models), ImageNet mean/std; boxes (x0, y0, x0 + w, y0 + h) are rescaled
 to that square.
@@ -17,7 +24,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, ClassVar, Mapping
+from typing import Any, ClassVar, Mapping, Sequence
 
 import numpy as np
 
@@ -38,7 +45,9 @@ def preprocess(image: np.ndarray, input_size: int, device: str) -> Any:
     """(H, W, 3) uint8 RGB -> (1, 3, S, S) float32 tensor on ``device`` (S = input_size)."""
     import torch
 
-    pixels = torch.from_numpy(np.ascontiguousarray(image)).to(device).permute(2, 0, 1)[None].float() / 255.0
+    from teachers.transfer import to_device
+
+    pixels = to_device(image, device).permute(2, 0, 1)[None].float() / 255.0  # uint8 upload
     pixels = torch.nn.functional.interpolate(
         pixels, (input_size, input_size), mode="bilinear", align_corners=False, antialias=True
     )
@@ -74,7 +83,11 @@ def upsample_crop(low: Any, out_hw: tuple[int, int], region: tuple[int, int, int
 def _prompt_options(default_model: str) -> Mapping[str, Option]:
     return {
         "model": Option(str, default_model, "local model dir or cached hub id", check=bool, check_text="a non-empty path or hub id"),
-        "box_batch": Option(int, 64, "boxes per decoder call (bounds memory)", min=1),
+        "box_batch": Option(int, 64, "boxes per decoder call (bounds memory)", min=1, affects_labels=False),
+        "batch": Option(
+            int, 1, "frames per image-encoder call in segment_many (a window's frames at once; bounds memory)", min=1,
+            affects_labels=False,
+        ),
     }
 
 
@@ -88,6 +101,7 @@ class _PromptSegmenter(Segmenter):
         import torch
 
         self.box_batch = int(self.config["box_batch"])
+        self.batch = int(self.config["batch"])
         self.model_dir = resolve_model_dir(str(self.config["model"]), self.name)
         self.model = self._load(self.model_dir).to(device).eval()
         self.input_size = int(self.model.config.prompt_encoder_config.image_size)
@@ -104,28 +118,83 @@ class _PromptSegmenter(Segmenter):
             self._hash = sha256_dir(self.model_dir)
         return {str(self.model_dir): self._hash}
 
-    def segment_logits(self, request: SegmentRequest) -> list[np.ndarray]:
-        """Per box, the mask logits at full image resolution cropped to its region: (y1-y0, x1-x0) float32."""
+    def _context(self) -> Any:
+        """inference mode, with float16 autocast on CUDA."""
+        import contextlib
+
         torch = self._torch
-        if len(request) == 0:
-            return []
+        stack = contextlib.ExitStack()
+        stack.enter_context(torch.inference_mode())
+        on_cuda = torch.device(self.device).type == "cuda"
+        stack.enter_context(torch.autocast("cuda", dtype=torch.float16, enabled=on_cuda))
+        return stack
+
+    def _embeddings(self, images: Sequence[np.ndarray]) -> list[list[Any]]:
+        """One image-encoder pass over ``images``: per image, its per-level embeddings (1, C, h, w)."""
+        torch = self._torch
+        pixels = torch.cat([preprocess(image, self.input_size, self.device) for image in images])
+        levels = self.model.get_image_embeddings(pixels)
+        return [[level[j : j + 1] for level in levels] for j in range(len(images))]
+
+    def _logit_crops(self, request: SegmentRequest, embeddings: list[Any]) -> list[Any]:
+        """Per box, the full-resolution mask logits cut to its region: (y1-y0, x1-x0) float32 device tensors."""
+        torch = self._torch
         height, width = request.image.shape[:2]
         boxes = torch.from_numpy(prompt_boxes(request.boxes, height, width, self.input_size)).to(self.device)
-        on_cuda = torch.device(self.device).type == "cuda"
-        crops: list[np.ndarray] = []
-        with torch.inference_mode(), torch.autocast("cuda", dtype=torch.float16, enabled=on_cuda):
-            embeddings = self.model.get_image_embeddings(preprocess(request.image, self.input_size, self.device))
-            for start in range(0, len(request), self.box_batch):
-                chunk = boxes[start : start + self.box_batch]
-                out = self.model(image_embeddings=embeddings, input_boxes=chunk[None], multimask_output=False)
-                low = out.pred_masks[0, :, 0].float()  # (n, s/4, s/4)
-                for j in range(low.shape[0]):
-                    region = request.region_of(start + j)
-                    crops.append(upsample_crop(low[j], (height, width), region).cpu().numpy())
+        crops: list[Any] = []
+        for start in range(0, len(request), self.box_batch):
+            chunk = boxes[start : start + self.box_batch]
+            out = self.model(image_embeddings=embeddings, input_boxes=chunk[None], multimask_output=False)
+            low = out.pred_masks[0, :, 0].float()  # (n, s/4, s/4)
+            for j in range(low.shape[0]):
+                crops.append(upsample_crop(low[j], (height, width), request.region_of(start + j)))
         return crops
 
+    def segment_logits(self, request: SegmentRequest) -> list[np.ndarray]:
+        """Per box, the mask logits at full image resolution cropped to its region: (y1-y0, x1-x0) float32."""
+        from teachers.transfer import to_host
+
+        if len(request) == 0:
+            return []
+        with self._context():
+            crops = self._logit_crops(request, self._embeddings([request.image])[0])
+        return to_host(crops)
+
+    def segment_many_on_device(self, requests: Sequence[SegmentRequest]) -> list[list[Any]]:
+        """Per request, per box, its mask over its region as a bool tensor on the segmenter's device.
+
+        The image encoder runs on up to ``batch`` frames at once (frames without boxes are
+        skipped), then each frame's boxes are prompted as in :meth:`segment`.
+        """
+        out: list[list[Any]] = [[] for _ in requests]
+        todo = [i for i, request in enumerate(requests) if len(request)]
+        for start in range(0, len(todo), self.batch):
+            chunk = todo[start : start + self.batch]
+            with self._context():
+                embeddings = self._embeddings([requests[i].image for i in chunk])
+                for i, frame_embeddings in zip(chunk, embeddings):
+                    out[i] = [logits > 0 for logits in self._logit_crops(requests[i], frame_embeddings)]
+        return out
+
+    def segment_many(self, requests: Sequence[SegmentRequest]) -> list[MaskSet]:
+        """:meth:`segment` of each request, with the image encoder batched over up to ``batch`` frames."""
+        return [MaskSet.empty_flags(_masks_to_host(masks)) for masks in self.segment_many_on_device(requests)]
+
     def segment(self, request: SegmentRequest) -> MaskSet:
-        return MaskSet.empty_flags([logits > 0 for logits in self.segment_logits(request)])
+        return self.segment_many([request])[0]
+
+
+def _masks_to_host(masks: list[Any]) -> list[np.ndarray]:
+    """Bool device tensors -> host arrays, in one copy: flattened, concatenated, copied, split."""
+    if not masks:
+        return []
+    import torch
+
+    from teachers.transfer import to_host
+
+    (flat,) = to_host([torch.cat([m.reshape(-1) for m in masks])])
+    sizes = np.cumsum([m.numel() for m in masks])[:-1]
+    return [part.reshape(tuple(m.shape)) for part, m in zip(np.split(flat, sizes), masks)]
 
 
 class Sam2Segmenter(_PromptSegmenter):

@@ -35,7 +35,7 @@ from labelgen.alignment import DEPTR_ALIGNMENT, cosine_alignment_loss
 from labelgen.errors import ConfigError, ShardError
 from labelgen.mot.images import load_rgb
 from labelgen.profiles.deptr_mot import PROFILE, check_input_name, trainer_boxes, trainer_frames
-from labelgen.shard.reader import ImageRoot, find_sequence_dir, image_size, open_shard, read_dataset
+from labelgen.shard.reader import ImageRoot, decode_feature, find_sequence_dir, image_size, open_shard, read_dataset
 
 # Their ``depth_fea`` list: index i holds layer_{i+1}; the alignment loss reads indexes 1..3.
 DEPTH_FEA_LAYERS = ("layer_1", "layer_2", "layer_3", "layer_4")
@@ -88,8 +88,9 @@ class _OpenShard:
         self.mask_area = read_dataset(self.group, "mask_area")
 
     def features(self, kind: str, name: str, rows: list[int]) -> np.ndarray:
-        """(len(rows), C, h, w) float32 maps ``kind/name`` of frame rows ``rows``."""
-        return np.stack([read_dataset(self.group, f"{kind}/{name}", r) for r in rows]).astype(np.float32)
+        """(len(rows), C, h, w) float32 maps ``kind/name`` of frame rows ``rows``, decoded from
+        whatever ``--feature-dtype`` stored."""
+        return np.stack([decode_feature(self.group, f"{kind}/{name}", r) for r in rows])
 
 
 class DeptrBatch(NamedTuple):

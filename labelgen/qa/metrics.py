@@ -27,7 +27,7 @@ from labelgen.errors import ShardError
 from labelgen.labels import FLAG_EMPTY_MASK, FLAG_NAMES
 from labelgen.mot.boxes import pixel_regions
 from labelgen.qa.stats import TopK, average_ranks, json_float, pearson
-from labelgen.shard.reader import Shard, image_size, open_shard
+from labelgen.shard.reader import Shard, decode_feature, image_size, open_shard
 
 TOP_K = 20  # outliers kept per criterion (per sequence and per dataset)
 WORST_TRACKS = 5  # track series kept for the "worst tracks over time" plot
@@ -504,11 +504,11 @@ def _feature_stats(shard: Shard, num_frames: int, sample: int) -> list[dict]:
     for dataset, label in layers:
         norms, nan, inf = [], 0, 0
         shape = tuple(shard.h5[dataset].shape)
-        dtype = str(shard.h5[dataset].dtype)
+        dtype = str(shard.h5[dataset].attrs.get("encoding", shard.h5[dataset].dtype))
         for row in rows:
             if row >= shape[0]:
                 continue
-            x = np.asarray(shard.read(dataset, int(row)), np.float32)
+            x = decode_feature(shard.h5, dataset, int(row))  # float32 whatever the stored encoding
             nan += int(np.count_nonzero(np.isnan(x)))
             inf += int(np.count_nonzero(np.isinf(x)))
             x = np.where(np.isfinite(x), x, 0.0).reshape(x.shape[0], -1) if x.ndim >= 2 else np.where(np.isfinite(x), x, 0.0)[None]

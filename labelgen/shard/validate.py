@@ -172,6 +172,9 @@ def _check_dataset(full: str, ds: object, dspec: dict, dims: dict[str, Any], err
             errors.append(f"{full}: missing attribute {attr}")
         else:
             _check_attr(f"{full}:{attr}", ds.attrs[attr], aspec, errors, name=attr)
+    for attr, aspec in dspec.get("optional_attributes", {}).items():
+        if attr in ds.attrs:
+            _check_attr(f"{full}:{attr}", ds.attrs[attr], aspec, errors, name=attr)
 
 
 def _check_subgroup(path: str, group: object, spec: dict, dims: dict[str, Any], errors: list[str]) -> None:
@@ -291,11 +294,111 @@ def _structure(f: h5py.File, complete: bool, errors: list[str]) -> None:
             _check_dataset(name, f[name], dspec, dims, errors)
         elif not dspec.get("optional"):
             errors.append(f"missing dataset {name}")
+    if "feature_encodings" in schema:
+        _structure_feature_encodings(f, errors)
     if errors:
         return
     _structure_counts(f, errors)
     if profile == "deptr-mot" and "clips" in f and not errors:
         _structure_clips(f, attrs, errors)
+
+
+# Feature encodings (schemas/shard_v2.md, "Feature encodings"): the HDF5 dtype of each.
+FEATURE_ENCODING_DTYPES = {"float16": "float16", "float32": "float32", "bfloat16": "uint16", "int8": "int8"}
+
+
+def _feature_groups(f: h5py.File) -> list[str]:
+    """The groups holding feature map datasets: ``features`` and ``trainer/<input>/features|aligned``."""
+    found = ["features"] if isinstance(f.get("features"), h5py.Group) else []
+    trainer = f.get("trainer")
+    if isinstance(trainer, h5py.Group):
+        for name, sub in trainer.items():
+            if isinstance(sub, h5py.Group):
+                found += [f"trainer/{name}/{kind}" for kind in ("features", "aligned") if isinstance(sub.get(kind), h5py.Group)]
+    return found
+
+
+def feature_scale_path(dataset: str) -> str:
+    """``<group>_scale/<name>``: where the int8 scales of feature dataset ``<group>/<name>`` live."""
+    group, _, name = dataset.strip("/").rpartition("/")
+    return f"{group}_scale/{name}"
+
+
+def _structure_feature_encodings(f: h5py.File, errors: list[str]) -> None:
+    """Every feature map's ``encoding`` agrees with its dtype (uint16 and int8 need one); every
+    int8 map names its scale dataset ``/<group>_scale/<name>``, which is float32 (F, c) with the
+    map's F and c; every scale dataset belongs to an int8 map."""
+    expected_scales: set[str] = set()
+    for group in _feature_groups(f):
+        for name, ds in f[group].items():
+            full = f"{group}/{name}"
+            if not isinstance(ds, h5py.Dataset) or ds.ndim != 4:
+                continue  # reported by the schema check
+            encoding = _decode(ds.attrs.get("encoding"))
+            stored = str(ds.dtype)
+            if encoding is None:
+                if stored not in ("float16", "float32"):
+                    errors.append(f"{full}: dtype {stored} needs an encoding attribute (bfloat16 for uint16, int8 for int8)")
+                    continue
+                encoding = stored
+            if encoding not in FEATURE_ENCODING_DTYPES:
+                continue  # reported by the attribute check
+            if FEATURE_ENCODING_DTYPES[encoding] != stored:
+                errors.append(f"{full}: encoding {encoding} is stored as {FEATURE_ENCODING_DTYPES[encoding]}, got dtype {stored}")
+                continue
+            if encoding != "int8":
+                continue
+            want = feature_scale_path(full)
+            expected_scales.add(want)
+            scale_attr = _decode(ds.attrs.get("scale"))
+            if scale_attr is None:
+                errors.append(f"{full}: an int8 map needs a scale attribute (/{want})")
+            elif not isinstance(scale_attr, str) or scale_attr.lstrip("/") != want:
+                errors.append(f"{full}: attribute scale must be /{want}, got {scale_attr!r:.60}")
+            if want not in f:
+                errors.append(f"{full}: its scale dataset {want} is missing")
+                continue
+            scale = f[want]
+            if not isinstance(scale, h5py.Dataset):
+                errors.append(f"{want}: expected a dataset, got a group")
+            elif scale.dtype != np.float32:
+                errors.append(f"{want}: expected dtype float32, got {scale.dtype}")
+            elif scale.shape != ds.shape[:2]:
+                errors.append(f"{want}: expected shape {ds.shape[:2]} (F, c) of {full}, got {scale.shape}")
+    for group in _scale_groups(f):
+        for name in f[group]:
+            if f"{group}/{name}" not in expected_scales:
+                errors.append(f"{group}/{name}: a scale dataset without an int8 map {group.removesuffix('_scale')}/{name}")
+
+
+def _scale_groups(f: h5py.File) -> list[str]:
+    """The groups of int8 scales present: ``features_scale`` and ``trainer/<input>/features_scale|aligned_scale``."""
+    found = ["features_scale"] if isinstance(f.get("features_scale"), h5py.Group) else []
+    trainer = f.get("trainer")
+    if isinstance(trainer, h5py.Group):
+        for name, sub in trainer.items():
+            if isinstance(sub, h5py.Group):
+                found += [f"trainer/{name}/{kind}_scale" for kind in ("features", "aligned")
+                          if isinstance(sub.get(f"{kind}_scale"), h5py.Group)]
+    return found
+
+
+def _check_feature_scales(f: h5py.File) -> list[str]:
+    """The int8 scales (small: F x c float32 per map) are finite and > 0 (structure checked their layout)."""
+    errors: list[str] = []
+    for group in _scale_groups(f):
+        for name in f[group]:
+            values = _read(f, f"{group}/{name}", errors)
+            if values is None:
+                continue
+            bad = ~(np.isfinite(values) & (values > 0))
+            if bad.any():
+                rows = np.flatnonzero(bad.any(axis=1)) if values.ndim == 2 else np.zeros(1, int)
+                errors.append(
+                    f"{group}/{name}: {int(bad.sum())} int8 scales are not finite and > 0 "
+                    f"(frame rows {', '.join(str(r) for r in rows[:5])}{' ...' if rows.size > 5 else ''})"
+                )
+    return errors
 
 
 def _structure_counts(f: h5py.File, errors: list[str]) -> None:
@@ -364,6 +467,7 @@ def content_errors(f: h5py.File) -> list[str]:
         if tables is None:
             return errors
         errors += _check_contents(f, *tables)
+        errors += _check_feature_scales(f)
         profile = _decode(f.attrs.get("profile", "default"))
         if profile == "deptr-mot" and "clips" in f and "trainer" in f:
             errors += _check_trainer_contents(f)
@@ -560,7 +664,8 @@ def deep_errors(f: h5py.File) -> list[str]:
       constants within [0, 1e4);
     * depth maps (``depth``, ``trainer/<input>/depth``): no infinite value; finite values
       within the kind's range (metric: [0, 1e4) m, 0 and NaN meaning no reading);
-    * feature maps (``features/``, ``trainer/<input>/aligned|features``): finite.
+    * feature maps (``features/``, ``trainer/<input>/aligned|features``): finite (bfloat16
+      decoded first; int8 maps are finite by construction, their scales are checked by contents).
     """
     errors: list[str] = []
     try:
@@ -584,7 +689,8 @@ def _read_every_chunk(name: str, ds: h5py.Dataset, kind: str, high: float) -> li
         except READ_ERRORS as exc:
             return [f"{name}: cannot read: {_why(exc)}"]
         return []
-    what = _map_kind(name) if ds.dtype.kind == "f" else None
+    bfloat16 = ds.dtype == np.uint16 and _decode(ds.attrs.get("encoding")) == "bfloat16"
+    what = _map_kind(name) if ds.dtype.kind == "f" or bfloat16 else None
     check = _MapCheck(name, what, kind, high) if what else None
     bad: list[str] = []
     blocks = _blocks(ds)
@@ -602,7 +708,7 @@ def _read_every_chunk(name: str, ds: h5py.Dataset, kind: str, high: float) -> li
                     bad.append(f"rows {part.start}..{part.stop - 1}: {_why(exc)}")
         if check is not None:
             for block in parts:
-                check.add(block)
+                check.add((block.astype(np.uint32) << np.uint32(16)).view(np.float32) if bfloat16 else block)
     out = check.messages() if check is not None else []
     if bad:
         chunks = -(-ds.shape[0] // step)

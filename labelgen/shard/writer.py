@@ -31,13 +31,22 @@ from labelgen.atomic import StorageError, fsync_dir, fsync_file, partial_path, s
 from labelgen.errors import ShardError
 from labelgen.labels import HIST_BINS, QUANTILES, InstanceLabels, histograms
 from labelgen.mot.boxes import Boxes
+from labelgen.shard.validate import feature_scale_path
 from schemas import CURRENT_VERSION
 from teachers.base import DepthKind
 
 log = logging.getLogger("labelgen")
 
 COMPRESSIONS = ("none", "gzip", "lzf")
-FEATURE_DTYPES = ("float16", "float32")  # float32 keeps teacher maps exact (parity checks); float16 halves them
+# How feature maps are stored (schemas/shard_v2.md, "Feature encodings"): float32 keeps teacher maps
+# exact (parity checks); float16 (the default) halves them; bfloat16 (float32's upper 16 bits,
+# rounded to nearest even, in a uint16 dataset) keeps float32's range; int8 quarters them, with a
+# float32 scale per (frame, channel) in ``<group>_scale/<name>`` beside the data.
+FEATURE_DTYPES = ("float16", "float32", "bfloat16", "int8")
+#: The HDF5 dtype each feature encoding is stored as.
+FEATURE_STORAGE = {"float16": np.dtype(np.float16), "float32": np.dtype(np.float32),
+                   "bfloat16": np.dtype(np.uint16), "int8": np.dtype(np.int8)}
+INT8_MAX = 127  # symmetric int8: values -127..127 (-128 unused), value = q * scale
 DEFAULT_PROFILE = "default"
 
 
@@ -91,6 +100,77 @@ def _no_guard() -> Iterator[None]:
     yield
 
 
+def bfloat16_bits(data: np.ndarray) -> np.ndarray:
+    """float32 values -> uint16 bfloat16 bit patterns: the upper 16 bits of each float32, rounded
+    to nearest even (not truncated); NaN stays NaN (quiet, sign kept), values beyond bfloat16's
+    largest finite number round to +-inf as IEEE rounding does."""
+    bits = np.ascontiguousarray(data, dtype=np.float32).view(np.uint32)
+    rounded = (bits + (np.uint32(0x7FFF) + ((bits >> np.uint32(16)) & np.uint32(1)))) >> np.uint32(16)
+    out = rounded.astype(np.uint16)
+    nan = np.isnan(data)
+    if nan.any():
+        out[nan] = ((bits[nan] >> np.uint32(16)) | np.uint32(0x0040)).astype(np.uint16)
+    return out
+
+
+def int8_quantise(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A (C, h, w) map -> int8 (C, h, w) and float32 scales (C,): symmetric per channel,
+    ``scale = max|x| / 127`` over the channel (1 for an all-zero channel, stored as zeros),
+    ``q = round(x / scale)`` (to nearest even), so ``|x - q * scale| <= scale / 2``.
+    Non-finite values have no int8 code: a ValueError."""
+    x = np.asarray(data, dtype=np.float32)
+    if x.ndim < 1:
+        raise ValueError(f"an int8 feature map needs a channel axis first, got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"{int(np.count_nonzero(~np.isfinite(x)))} non-finite values: int8 cannot store them "
+                         "(use --feature-dtype float16, bfloat16 or float32)")
+    peak = np.abs(x).reshape(x.shape[0], -1).max(axis=1) if x.size else np.zeros(x.shape[0], np.float32)
+    scale = np.where(peak > 0, peak / np.float32(INT8_MAX), np.float32(1)).astype(np.float32)
+    q = np.clip(np.rint(x / scale.reshape(-1, *([1] * (x.ndim - 1)))), -INT8_MAX, INT8_MAX).astype(np.int8)
+    return q, scale
+
+
+def encode_feature(data: np.ndarray, encoding: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """A (C, h, w) map as stored under ``encoding`` (one of FEATURE_DTYPES): the data, and the
+    (C,) float32 scales for int8 (None otherwise). :func:`labelgen.shard.reader.decode_feature`
+    is the inverse."""
+    if encoding == "bfloat16":
+        return bfloat16_bits(data), None
+    if encoding == "int8":
+        return int8_quantise(data)
+    if encoding in FEATURE_STORAGE:
+        return np.asarray(data).astype(FEATURE_STORAGE[encoding]), None
+    raise ValueError(f"unknown feature dtype {encoding!r}; choose from {', '.join(FEATURE_DTYPES)}")
+
+
+def _feature_dataset(parent: h5py.Group | h5py.File, key: str, num_frames: int, shape: tuple[int, ...],
+                     compression: dict[str, Any], encoding: str) -> h5py.Dataset:
+    """Feature dataset ``key`` (num_frames, *shape) of ``encoding``, one frame per chunk, with its
+    ``encoding`` attribute; for int8 also its (num_frames, C) float32 scale dataset (one frame
+    per chunk, named by the data's ``scale`` attribute, an absolute path)."""
+    ds = parent.create_dataset(key, (num_frames, *shape), FEATURE_STORAGE[encoding], chunks=(1, *shape),
+                               **compression, **CHECKSUM)
+    ds.attrs["encoding"] = encoding
+    if encoding == "int8":
+        # <group>_scale/<name> beside the data's group: features/layer_2 -> features_scale/layer_2,
+        # trainer/native/aligned/layer_2 -> trainer/native/aligned_scale/layer_2
+        scale = parent.create_dataset(feature_scale_path(key), (num_frames, shape[0]), np.float32, chunks=(1, shape[0]),
+                                      **CHECKSUM)
+        ds.attrs["scale"] = scale.name
+    return ds
+
+
+def _write_feature(ds: h5py.Dataset, row: int, data: np.ndarray, encoding: str, where: str) -> None:
+    """Frame ``row`` of feature dataset ``ds`` (and of its scales for int8)."""
+    try:
+        stored, scale = encode_feature(data, encoding)
+    except ValueError as exc:
+        raise ValueError(f"{where} of frame row {row}: {exc}") from None
+    ds[row] = stored
+    if scale is not None:
+        ds.file[ds.attrs["scale"]][row] = scale
+
+
 class TrainerInputWriter:
     """The ``trainer/<input>`` group of a deptr-mot shard (see schemas/shard_v2.md): per-clip
     targets, per-frame mask areas, and per-frame raw or loss-ready features at one trainer input."""
@@ -105,7 +185,9 @@ class TrainerInputWriter:
             self._group.attrs["input_hw"] = np.asarray(hw, np.int64)
         self._num_frames, self._num_clips, self._clip_length = num_frames, num_clips, clip_length
         self._depth_compression, self._feature_compression = depth_compression, feature_compression
-        self._feature_dtype = np.dtype(feature_dtype)
+        if feature_dtype not in FEATURE_DTYPES:
+            raise ValueError(f"unknown feature dtype {feature_dtype!r}; choose from {', '.join(FEATURE_DTYPES)}")
+        self._feature_dtype = feature_dtype
         self._clip: list[np.ndarray] = []
         self._slot: list[np.ndarray] = []
         self._instance: list[np.ndarray] = []
@@ -137,24 +219,28 @@ class TrainerInputWriter:
             )
         return ds
 
-    def add_feature(self, row: int, name: str, data: np.ndarray, stride: float) -> None:
-        """Raw teacher map (C, h, w) of frame ``row``."""
-        with self._guard():
-            ds = self._dataset(
-                f"features/{name}", (self._num_frames, *data.shape), (1, *data.shape), self._feature_compression, self._feature_dtype
+    def _feature(self, key: str, shape: tuple[int, ...]) -> h5py.Dataset:
+        ds = self._datasets.get(key)
+        if ds is None:
+            ds = self._datasets[key] = _feature_dataset(
+                self._group, key, self._num_frames, shape, self._feature_compression, self._feature_dtype
             )
+        return ds
+
+    def add_feature(self, row: int, name: str, data: np.ndarray, stride: float) -> None:
+        """Raw teacher map (C, h, w) of frame ``row``, stored in the writer's feature dtype."""
+        with self._guard():
+            ds = self._feature(f"features/{name}", data.shape)
             ds.attrs["stride"] = float(stride)
-            ds[row] = data.astype(self._feature_dtype)
+            _write_feature(ds, row, data, self._feature_dtype, f"trainer/{self.name}/features/{name}")
 
     def add_aligned(self, row: int, name: str, data: np.ndarray, detector_stride: int, source_channels: int) -> None:
         """Loss-ready map (c, h, w) of frame ``row``: resampled to the detector map at ``detector_stride``."""
         with self._guard():
-            ds = self._dataset(
-                f"aligned/{name}", (self._num_frames, *data.shape), (1, *data.shape), self._feature_compression, self._feature_dtype
-            )
+            ds = self._feature(f"aligned/{name}", data.shape)
             ds.attrs["detector_stride"] = int(detector_stride)
             ds.attrs["source_channels"] = int(source_channels)
-            ds[row] = data.astype(self._feature_dtype)
+            _write_feature(ds, row, data, self._feature_dtype, f"trainer/{self.name}/aligned/{name}")
 
     def add_clip_depth(self, clip: int, slot: int, depth: np.ndarray) -> None:
         """The depth ``y`` (H, W) of ``slot`` of ``clip`` at this input (``--save-depth``)."""
@@ -382,13 +468,13 @@ class ShardWriter:
             for name, (data, stride) in (features or {}).items():
                 ds = self._feature_ds.get(name)
                 if ds is None:
-                    ds = self._file.create_dataset(
-                        f"features/{name}", (self.num_frames, *data.shape), self._feature_dtype,
-                        chunks=(1, *data.shape), **self._feature_compression, **CHECKSUM,
+                    ds = _feature_dataset(
+                        self._file, f"features/{name}", self.num_frames, data.shape, self._feature_compression,
+                        self._feature_dtype,
                     )
                     ds.attrs["stride"] = float(stride)
                     self._feature_ds[name] = ds
-                ds[index] = data.astype(self._feature_dtype)
+                _write_feature(ds, index, data, self._feature_dtype, f"features/{name}")
 
     def finish(
         self,

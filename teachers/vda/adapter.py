@@ -16,7 +16,12 @@ Two modes decide how a sequence is covered:
   official coverage the engine must keep issuing windows while the start is before the last frame
   (official: ``range(0, n, 22)``), not only until a window reaches the end.
 
-Depth is resized to the frame size. Feature maps ``layer_1`` .. ``layer_4`` are the DPT
+Depth is resized to the frame size on the device; depth and the requested feature maps are copied
+back to the host once per window, at the end (pinned memory, non-blocking, one synchronisation on
+CUDA: :mod:`teachers.transfer`). :meth:`VideoDepthAnythingTeacher.predict_on_device` returns them
+as device tensors instead. ``preprocess=device`` (the default on CUDA) uploads the uint8 frames
+and resizes and normalises them there, with a bicubic that matches the official cv2 one to float32
+rounding (:mod:`teachers.vda.preprocess`). Feature maps ``layer_1`` .. ``layer_4`` are the DPT
 reassemble maps (before the temporal modules), at strides 3.5, 7, 14, 28 network-input pixels,
 float16 on CUDA and float32 on CPU; in official mode the slots whose input is a keyframe get
 the features of their own frames. Preprocessing follows the official video inference (see
@@ -74,6 +79,13 @@ class VideoDepthAnythingTeacher(DepthTeacher):
             "engine: independent windows, aligned by the engine; official: the official long-video algorithm",
             choices=("engine", "official"),
         ),
+        "preprocess": Option(
+            str,
+            "auto",
+            "where frames are resized and normalised: cpu (cv2, the official steps), device (uint8 frames "
+            "uploaded, torch on the device; equal to cpu within 2.2e-6), auto (device on CUDA, cpu otherwise)",
+            choices=("auto", "cpu", "device"),
+        ),
     }
     max_window = 32
     feature_strides: ClassVar[Mapping[str, float]] = {
@@ -93,6 +105,8 @@ class VideoDepthAnythingTeacher(DepthTeacher):
         from teachers.vda.long_video import LongVideoAligner
 
         self._torch_device = torch.device(device)
+        choice = config["preprocess"]
+        self.preprocess_on_device = choice == "device" or (choice == "auto" and self._torch_device.type == "cuda")
         self._input_size = int(config["input_size"])
         self._official = config["mode"] == "official"
         self.kind = DepthKind.METRIC if config["metric"] else DepthKind.RELATIVE_DISPARITY
@@ -111,10 +125,47 @@ class VideoDepthAnythingTeacher(DepthTeacher):
 
     def predict(self, window: WindowInput, features: Sequence[str] = ()) -> DepthPrediction:
         """Depth (T, H, W) float32 at the frame size, and the requested feature maps (T, C, h, w)."""
+        from teachers.transfer import to_host
+
+        depth, maps = self._predict_tensors(window, features)
+        host = to_host({"depth": depth} | {f"feature:{name}": fmap for name, fmap in maps.items()})
+        depth_array = host.pop("depth")
+        if self._official:  # the long-video state lives on the host
+            depth_array = self._aligner.align(depth_array)
+        out = {name: FeatureMap(data=host[f"feature:{name}"], stride=self.feature_strides[name]) for name in maps}
+        return DepthPrediction(depth=np.ascontiguousarray(depth_array, dtype=np.float32), kind=self.kind, features=out)
+
+    def predict_on_device(
+        self, window: WindowInput, features: Sequence[str] = ()
+    ) -> "tuple[torch.Tensor, dict[str, torch.Tensor]]":
+        """:meth:`predict` without the copy back: depth (T, H, W) float32 and the requested feature
+        maps (T, C, h, w; float16 on CUDA, float32 on CPU) as tensors on the teacher's device.
+
+        In ``mode=official`` the cross-window alignment runs on the host (:mod:`teachers.vda.long_video`),
+        so there the depth makes a round trip; in ``mode=engine`` nothing leaves the device.
+        """
+        from teachers.transfer import to_device, to_host
+
+        depth, maps = self._predict_tensors(window, features)
+        if self._official:
+            depth = to_device(self._aligner.align(to_host([depth])[0]), self._torch_device)
+        return depth, maps
+
+    def _predict_tensors(
+        self, window: WindowInput, features: Sequence[str]
+    ) -> "tuple[torch.Tensor, dict[str, torch.Tensor]]":
+        """One window on the device: raw depth (T, H, W) float32 (not yet aligned in official mode)
+        and the requested maps in their output dtype, all device tensors."""
         import torch
 
+        from teachers.transfer import to_device
         from teachers.vda.long_video import inference_autocast, run_window
-        from teachers.vda.preprocess import effective_input_size, network_size, prepare_frames
+        from teachers.vda.preprocess import (
+            effective_input_size,
+            network_size,
+            prepare_frames,
+            prepare_frames_on_device,
+        )
 
         self._check_features(features)
         frames, height, width = window.images.shape[:3]
@@ -126,20 +177,20 @@ class VideoDepthAnythingTeacher(DepthTeacher):
                 f"(required_window), got {frames}"
             )
         size = network_size(height, width, effective_input_size(height, width, self._input_size))
-        inputs = prepare_frames(window.images, size).to(self._torch_device)
+        if self.preprocess_on_device:
+            inputs = prepare_frames_on_device(window.images, size, self._torch_device)
+        else:
+            inputs = to_device(prepare_frames(window.images, size).numpy(), self._torch_device)
         substituted = self._official and self._aligner.previous_input is not None
         run_inputs = self._aligner.prepare(inputs) if self._official else inputs
-        depth, maps = run_window(self._model, run_inputs, (height, width))
-        if self._official:
-            depth = self._aligner.align(depth)
+        depth, maps = run_window(self._model, run_inputs, (height, width), host=False)
         if features and substituted:
             # slots 0 and 1 ran on keyframes (frame 0 and an earlier frame): give them their own frames' maps
             with torch.inference_mode(), inference_autocast(self._torch_device):
                 own = dict(zip(maps, self._model.reassemble(inputs[:2])))
             maps = {name: torch.cat([own[name], maps[name][2:]]) for name in maps}
-        out = self._feature_maps(maps, features)
-        return DepthPrediction(depth=np.ascontiguousarray(depth, dtype=np.float32), kind=self.kind, features=out)
-
+        dtype = self._feature_dtype()
+        return depth, {name: maps[name].to(dtype) for name in features}
 
     def predict_trainer_clip(self, clip: TrainerClip, features: Sequence[str] = ()) -> DepthPrediction:
         """Depth (T, H, W) at the trainer's input size, as DepTR-MOT computes it online.
@@ -149,8 +200,7 @@ class VideoDepthAnythingTeacher(DepthTeacher):
         to (H, W) bilinearly (align_corners=True) and clamped at 0; features are the per-frame
         reassemble maps at the network input's patch grid (strides as in ``feature_strides``).
         """
-        import torch
-
+        from teachers.transfer import to_device, to_host
         from teachers.vda.long_video import run_window
         from teachers.vda.preprocess import trainer_network_input
 
@@ -158,12 +208,16 @@ class VideoDepthAnythingTeacher(DepthTeacher):
         frames, _, height, width = clip.images.shape
         if frames > self.max_window:
             raise ConfigError(f"teacher 'vda': a clip has at most {self.max_window} frames, got {frames}")
-        inputs = trainer_network_input(torch.from_numpy(clip.images).to(self._torch_device))
-        depth, maps = run_window(self._model, inputs, (height, width))
+        inputs = trainer_network_input(to_device(clip.images, self._torch_device))
+        depth, maps = run_window(self._model, inputs, (height, width), host=False)
+        dtype = self._feature_dtype()
+        host = to_host({"depth": depth.clamp(min=0)} | {f"feature:{name}": maps[name].to(dtype) for name in features})
         return DepthPrediction(
-            depth=np.ascontiguousarray(np.maximum(depth, 0), dtype=np.float32),
+            depth=np.ascontiguousarray(host.pop("depth"), dtype=np.float32),
             kind=self.kind,
-            features=self._feature_maps(maps, features),
+            features={
+                name: FeatureMap(data=host[f"feature:{name}"], stride=self.feature_strides[name]) for name in features
+            },
         )
 
     def _check_features(self, features: Sequence[str]) -> None:
@@ -173,15 +227,11 @@ class VideoDepthAnythingTeacher(DepthTeacher):
                 f"teacher 'vda': unknown feature(s) {', '.join(unknown)}; known: {', '.join(self.feature_strides)}"
             )
 
-    def _feature_maps(self, maps: "dict[str, torch.Tensor]", features: Sequence[str]) -> dict[str, FeatureMap]:
-        """The requested maps as host arrays: float16 on CUDA, float32 on CPU."""
+    def _feature_dtype(self) -> "torch.dtype":
+        """Feature maps leave the teacher as float16 on CUDA (half the bytes to copy), float32 on CPU."""
         import torch
 
-        dtype = torch.float16 if self._torch_device.type == "cuda" else torch.float32
-        return {
-            name: FeatureMap(data=maps[name].to(dtype).cpu().numpy(), stride=self.feature_strides[name])
-            for name in features
-        }
+        return torch.float16 if self._torch_device.type == "cuda" else torch.float32
 
 
 # How every torch.save file since torch 1.6 begins (a zip archive), and how the legacy format does

@@ -114,12 +114,27 @@ def inference_autocast(device: torch.device, fp32: bool = False) -> torch.autoca
 
 
 def run_window(
-    model: VideoDepthAnything, inputs: torch.Tensor, frame_size: tuple[int, int], fp32: bool = False
-) -> tuple[np.ndarray, dict[str, torch.Tensor]]:
-    """One forward of a window (T, 3, h, w) -> depth (T, H, W) float32 at frame_size, and the reassemble maps."""
-    with torch.inference_mode(), inference_autocast(inputs.device, fp32):
-        depth, maps = model(inputs[None], return_features=True)
-    return resize_depth(depth[0], frame_size).cpu().numpy(), maps
+    model: VideoDepthAnything,
+    inputs: torch.Tensor,
+    frame_size: tuple[int, int],
+    fp32: bool = False,
+    host: bool = True,
+) -> tuple[np.ndarray | torch.Tensor, dict[str, torch.Tensor]]:
+    """One forward of a window (T, 3, h, w) -> depth (T, H, W) float32 at frame_size, and the reassemble maps.
+
+    The depth is resized to frame_size on the inputs' device. ``host=True``: returned as a host
+    array (a pinned, non-blocking copy on CUDA); ``host=False``: as a float32 tensor left on the
+    device, for callers that copy it back later together with the features (or never).
+    """
+    with torch.inference_mode():
+        with inference_autocast(inputs.device, fp32):
+            depth, maps = model(inputs[None], return_features=True)
+        depth = resize_depth(depth[0], frame_size)  # float32, outside autocast
+    if not host:
+        return depth, maps
+    from teachers.transfer import to_host
+
+    return to_host([depth])[0], maps
 
 
 def infer_video_depth(

@@ -7,6 +7,14 @@ multiples of 14 (:func:`network_size`), normalised with the ImageNet mean and st
 channels-first. Output: depth maps are resized back to the frame size bilinearly with
 ``align_corners=True``.
 
+:func:`prepare_frames` does the input transform on the CPU with cv2 (the official code's own
+steps); :func:`prepare_frames_on_device` uploads the uint8 frames and does it on the device with
+torch (:func:`teachers.imaging.normalised_input_torch`: a cv2-matched bicubic, not
+``F.interpolate(mode="bicubic")``). The two agree to float32 rounding: max |difference| of the
+normalised inputs <= 2.2e-6 (relative to max |input|: <= 8e-7) on the VDA parity frames and on
+1080p MOT17 frames, up- and downscaled; ``F.interpolate``'s bicubic would differ by up to 2.5e-4
+(7.8e-5 relative) on the 1080p frames.
+
 The DepTR-MOT trainer feeds VDA differently (``deptr-mot`` profile, tests/data/parity/deptr/SPEC.md
 (c)): its own input frames in [0, 1], not normalised, resized by VDA's forward to the nearest
 multiples of 14 (:func:`trainer_network_input`).
@@ -19,9 +27,17 @@ import torch
 import torch.nn.functional as F
 
 from teachers.imaging import PATCH as PATCH_SIZE
-from teachers.imaging import network_size, normalised_input
+from teachers.imaging import network_size, normalised_input, normalised_input_torch
+from teachers.transfer import to_device
 
-__all__ = ["effective_input_size", "network_size", "prepare_frames", "resize_depth", "trainer_network_input"]
+__all__ = [
+    "effective_input_size",
+    "network_size",
+    "prepare_frames",
+    "prepare_frames_on_device",
+    "resize_depth",
+    "trainer_network_input",
+]
 
 _WIDEST_RATIO = 1.78  # frames with a longer/shorter side ratio above this get a smaller input size
 
@@ -42,6 +58,12 @@ def effective_input_size(height: int, width: int, input_size: int = 518) -> int:
 def prepare_frames(frames: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
     """RGB uint8 frames (T, H, W, 3) -> normalised float32 network input (T, 3, h, w) for size (h, w)."""
     return torch.from_numpy(normalised_input(frames, size))
+
+
+def prepare_frames_on_device(frames: np.ndarray, size: tuple[int, int], device: torch.device | str) -> torch.Tensor:
+    """:func:`prepare_frames` on ``device``: the uint8 frames uploaded (pinned, non-blocking on
+    CUDA), then [0, 1], the cv2-matched bicubic resize and the normalisation there."""
+    return normalised_input_torch(to_device(frames, device), size)
 
 
 def resize_depth(depth: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:

@@ -90,8 +90,8 @@ def check_frame(target: dict, shard: dict, row: int, features: tuple[str, ...], 
     assert target["orig_size"].tolist() == [height, width]
     assert set(target["features"]) == set(features)
     for name in features:
-        assert target["features"][name].dtype == torch.float16
-        np.testing.assert_array_equal(target["features"][name].numpy(), shard["features"][name][row])
+        assert target["features"][name].dtype == torch.float32  # decoded, whatever the storage encoding
+        np.testing.assert_array_equal(target["features"][name].numpy(), shard["features"][name][row].astype(np.float32))
     assert ("depth_map" in target) == depth_map
     if depth_map:
         np.testing.assert_array_equal(target["depth_map"].numpy(), shard["depth_maps"][row].astype(np.float32))

@@ -168,3 +168,12 @@ def test_mot17_mini_with_stand_ins(mot17_mini, tmp_path):
 def test_mot17_mini_strict_fails_on_seqlength(mot17_mini, tmp_path):
     with pytest.raises(DataError, match="seqLength=600 but only 4 images"):
         run_dataset(mot17_mini, tmp_path, RunConfig(), progress=False, strict=True, keep_going=False)
+
+
+def test_batch_sizes_stay_out_of_the_config_hash() -> None:
+    """Speed-only options (batch sizes) do not redo shards; options that change labels do."""
+    from labelgen.pipeline import RunConfig
+
+    base = RunConfig(depth="groundplane", segmenter="sam2:model=/models/sam2").config_hash()
+    assert RunConfig(depth="groundplane", segmenter="sam2:model=/models/sam2,box_batch=8,batch=4").config_hash() == base
+    assert RunConfig(depth="groundplane:horizon=0.5", segmenter="sam2:model=/models/sam2").config_hash() != base

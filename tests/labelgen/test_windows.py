@@ -150,3 +150,30 @@ def test_prefetch_errors_surface_in_get():
     with pytest.raises(DataError, match="000003.jpg: corrupt JPEG"):
         cache.get(3)
     cache.close()
+
+
+def test_the_stitch_fits_on_a_fixed_grid_of_the_overlap():
+    from labelgen.windows import FIT_GRID, grid_indices
+
+    rows, cols = grid_indices((518, 924), FIT_GRID)
+    assert len(rows) == len(cols) == FIT_GRID
+    assert (rows[0], rows[-1], cols[0], cols[-1]) == (0, 517, 0, 923)  # corners included, deterministic
+    rows_small, cols_small = grid_indices((5, 7), FIT_GRID)
+    assert list(rows_small) == list(range(5)) and list(cols_small) == list(range(7))  # small maps: every pixel
+
+    # Window 1 is window 0's scene at scale 2, shift 0.5, except off the grid, where it is noise:
+    # the grid fit sees the exact map, a fit on every pixel would not.
+    rng = np.random.default_rng(5)
+    windows = plan_windows(6, 4, 2)
+    truth = rng.uniform(1.0, 3.0, (6, 100, 150)).astype(np.float32)
+    second = (truth[2:6] - 0.5) / 2.0
+    on_grid = np.zeros((100, 150), bool)
+    on_grid[np.ix_(*grid_indices((100, 150), FIT_GRID))] = True
+    second = np.where(on_grid, second, rng.uniform(0, 10, second.shape)).astype(np.float32)
+    outputs = [truth[0:4], second]
+    grid = Stitcher(DepthKind.RELATIVE_DISPARITY)
+    _run(grid, windows, outputs)
+    assert grid.scales[1] == pytest.approx(2.0, rel=1e-5) and grid.shifts[1] == pytest.approx(0.5, abs=1e-5)
+    every = Stitcher(DepthKind.RELATIVE_DISPARITY, fit_grid=None)
+    _run(every, windows, outputs)
+    assert abs(every.scales[1] - 2.0) > 0.1

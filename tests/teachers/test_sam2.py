@@ -262,3 +262,47 @@ def test_bad_model_or_options_are_clear_errors(tmp_path: Path, model_dirs: dict[
 def test_importing_the_module_imports_neither_torch_nor_transformers() -> None:
     code = "import sys, labelgen, teachers.sam2\nassert not {'torch', 'transformers'} & set(sys.modules)"
     subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[2], check=True)
+
+
+# --- segment_many: the image encoder batched over frames ---
+
+
+@pytest.mark.parametrize("name", ["sam2", "edgetam"])
+def test_segment_many_equals_one_segment_call_per_frame(name: str, model_dirs: dict[str, Path]) -> None:
+    """Three frames (one without boxes) through one batched encoder call, and in batches of 2, give
+    the masks of three segment() calls, bit for bit."""
+    requests = [make_request(9, seed=10), make_request(0, seed=11), make_request(14, seed=12)]
+    requests.append(make_request(5, h=120, w=100, seed=13))  # another frame size in the same batch
+    single = CLASSES[name](model=str(model_dirs[name]), box_batch=64)
+    want = [single.segment(request) for request in requests]
+    for batch, box_batch in ((4, 64), (2, 4), (1, 64)):
+        many = CLASSES[name](model=str(model_dirs[name]), box_batch=box_batch, batch=batch)
+        assert many.batch == batch
+        got = many.segment_many(requests)
+        assert len(got) == len(requests)
+        for request, g, w in zip(requests, got, want):
+            g.check_against(request)
+            assert not g.fallback.any()
+            assert len(g.masks) == len(w.masks)
+            for a, b in zip(g.masks, w.masks):
+                np.testing.assert_array_equal(a, b)
+    assert any(m.any() for m in want[0].masks)
+    assert many.segment_many([]) == []
+
+
+def test_segment_many_on_device_gives_bool_tensors(model_dirs: dict[str, Path]) -> None:
+    segmenter = Sam2Segmenter(model=str(model_dirs["sam2"]), batch=2)
+    requests = [make_request(3, seed=20), make_request(4, seed=21)]
+    on_device = segmenter.segment_many_on_device(requests)
+    for request, masks, host in zip(requests, on_device, segmenter.segment_many(requests)):
+        assert [tuple(m.shape) for m in masks] == [(y1 - y0, x1 - x0) for x0, y0, x1, y1 in request.regions.tolist()]
+        assert all(m.dtype == torch.bool and m.device.type == "cpu" for m in masks)
+        for m, h in zip(masks, host.masks):
+            np.testing.assert_array_equal(m.numpy(), h)
+
+
+def test_batch_option_is_checked(model_dirs: dict[str, Path]) -> None:
+    with pytest.raises(ConfigError, match="batch=0 must be >= 1"):
+        Sam2Segmenter(model=str(model_dirs["sam2"]), batch=0)
+    built = build_segmenter(f"sam2:model={model_dirs['sam2']},batch=8")
+    assert built.batch == 8

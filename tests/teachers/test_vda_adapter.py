@@ -47,7 +47,9 @@ def _window(images: np.ndarray, first: int = 0) -> WindowInput:
 def test_options_parse_through_the_registry(checkpoint: Path) -> None:
     cls, options = resolve("depth", f"vda:checkpoint={checkpoint},size=vitl,metric=yes,mode=official,input_size=280")
     assert cls is VideoDepthAnythingTeacher
-    assert options == dict(checkpoint=checkpoint, size="vitl", metric=True, input_size=280, mode="official")
+    assert options == dict(
+        checkpoint=checkpoint, size="vitl", metric=True, input_size=280, mode="official", preprocess="auto"
+    )
     with pytest.raises(ConfigError, match="size"):
         resolve("depth", "vda:size=vith")
 
@@ -269,3 +271,97 @@ def test_hf_load_errors_never_relay_weights_only_advice(tmp_path: Path) -> None:
         f"teacher 'sam2': cannot load a model from {tmp_path}: "
         "a weights file is not a state dict of tensors; labelgen loads weights only"
     )
+
+
+# --- preprocessing on the device (here: CPU tensors, the same code as on CUDA) ---
+
+
+def _mot17_frames() -> np.ndarray:
+    import cv2
+
+    mot17 = Path(__file__).resolve().parents[1] / "data" / "MOT17-mini"  # the suite's copy (tests/data)
+    paths = sorted((mot17 / "train" / "MOT17-02-FRCNN" / "img1").glob("*.jpg"))[:2]
+    if not paths:
+        pytest.skip("MOT17-mini frames not found")
+    return np.stack([cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB) for p in paths])
+
+
+def test_device_preprocessing_matches_the_cv2_path(frames: np.ndarray) -> None:
+    """uint8 frames resized and normalised by torch equal the official cv2 float32 path to float32
+    rounding (documented bound: 2.2e-6 absolute), up- and downscaled, on the parity and 1080p frames."""
+    from teachers.imaging import normalised_input
+    from teachers.vda.preprocess import effective_input_size, network_size, prepare_frames_on_device
+
+    mot17 = _mot17_frames()
+    cases = [(frames[:4], 70), (frames[:4], 98), (frames[:2], 518), (mot17, 518), (mot17, 280), (mot17[:1], 1100)]
+    for images, input_size in cases:
+        height, width = images.shape[1:3]
+        size = network_size(height, width, effective_input_size(height, width, input_size))
+        want = normalised_input(images, size)
+        got = prepare_frames_on_device(images, size, "cpu")
+        assert got.dtype == torch.float32 and tuple(got.shape) == want.shape
+        assert float(np.abs(got.numpy() - want).max()) <= 2.5e-6, (images.shape, size)
+
+
+def test_preprocess_option(checkpoint: Path) -> None:
+    assert not VideoDepthAnythingTeacher(checkpoint=checkpoint, input_size=70).preprocess_on_device  # auto on CPU
+    assert VideoDepthAnythingTeacher(checkpoint=checkpoint, preprocess="device").preprocess_on_device
+    assert not VideoDepthAnythingTeacher(checkpoint=checkpoint, preprocess="cpu").preprocess_on_device
+    with pytest.raises(ConfigError, match=r"option preprocess='gpu' must be one of auto, cpu, device"):
+        resolve("depth", f"vda:checkpoint={checkpoint},preprocess=gpu")
+
+
+def test_device_preprocessing_keeps_the_parity(checkpoint: Path, frames: np.ndarray, engine) -> None:
+    teacher = VideoDepthAnythingTeacher(checkpoint=checkpoint, input_size=70, preprocess="device")
+    pred = teacher.predict(_window(frames[:32]), features=("layer_4",))
+    expected = np.load(vda_recipe.parity_dir() / "video_expected.npy")
+    assert vda_recipe.within_tolerance(pred.depth[:24], expected[:24]) <= 1e-4
+    reference = engine.predict(_window(frames[:32]), features=("layer_4",))
+    assert vda_recipe.within_tolerance(pred.depth, reference.depth) <= 1e-5
+    assert vda_recipe.within_tolerance(pred.features["layer_4"].data, reference.features["layer_4"].data) <= 1e-5
+
+
+def test_device_preprocessing_with_a_resize_matches_the_cpu_path(checkpoint: Path, frames: np.ndarray) -> None:
+    cpu = VideoDepthAnythingTeacher(checkpoint=checkpoint, input_size=98, preprocess="cpu")
+    device = VideoDepthAnythingTeacher(checkpoint=checkpoint, input_size=98, preprocess="device")
+    a = cpu.predict(_window(frames[:4]), features=("layer_2",))
+    b = device.predict(_window(frames[:4]), features=("layer_2",))
+    assert a.depth.shape == b.depth.shape == (4, 70, 126)
+    assert vda_recipe.within_tolerance(b.depth, a.depth) <= 1e-5
+    assert vda_recipe.within_tolerance(b.features["layer_2"].data, a.features["layer_2"].data) <= 1e-5
+
+
+def test_official_mode_with_device_preprocessing_is_the_official_video(checkpoint: Path, frames: np.ndarray) -> None:
+    teacher = VideoDepthAnythingTeacher(checkpoint=checkpoint, input_size=70, mode="official", preprocess="device")
+    teacher.start_sequence()
+    depth = np.zeros((40, 70, 126), dtype=np.float32)
+    for start in (0, 22):
+        indices = np.minimum(np.arange(start, start + 32), len(frames) - 1)
+        pred = teacher.predict(_window(frames[indices], start))
+        end = min(start + 32, len(frames))
+        depth[start:end] = pred.depth[: end - start]
+    assert vda_recipe.within_tolerance(depth, np.load(vda_recipe.parity_dir() / "video_expected.npy")) <= 1e-4
+
+
+def test_predict_on_device_is_predict_without_the_copy(engine: VideoDepthAnythingTeacher, frames: np.ndarray) -> None:
+    window = _window(frames[:3])
+    depth, maps = engine.predict_on_device(window, features=("layer_3",))
+    assert isinstance(depth, torch.Tensor) and depth.dtype == torch.float32 and tuple(depth.shape) == (3, 70, 126)
+    assert sorted(maps) == ["layer_3"] and maps["layer_3"].dtype == torch.float32
+    pred = engine.predict(window, features=("layer_3",))
+    np.testing.assert_array_equal(depth.numpy(), pred.depth)
+    np.testing.assert_array_equal(maps["layer_3"].numpy(), pred.features["layer_3"].data)
+
+
+def test_transfer_helpers_round_trip_on_cpu() -> None:
+    from teachers.transfer import to_device, to_host
+
+    array = np.arange(12, dtype=np.float32).reshape(3, 4)
+    tensor = to_device(array, "cpu")
+    assert tensor.device.type == "cpu"
+    np.testing.assert_array_equal(tensor.numpy(), array)
+    out = to_host({"a": tensor, "b": tensor[:1]}, dtype=torch.float16)
+    assert sorted(out) == ["a", "b"] and out["a"].dtype == np.float16
+    np.testing.assert_array_equal(out["b"], array[:1].astype(np.float16))
+    (only,) = to_host([tensor])
+    np.testing.assert_array_equal(only, array)

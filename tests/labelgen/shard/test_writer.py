@@ -176,7 +176,7 @@ def test_atomic_write_fsyncs_renames_and_removes_its_temp_file_on_error(tmp_path
 
 def test_a_bad_option_leaves_no_temp_file(tmp_path):
     with pytest.raises(ValueError, match="unknown feature dtype"):
-        ShardWriter(tmp_path / "seq.h5", num_frames=1, feature_dtype="int8")
+        ShardWriter(tmp_path / "seq.h5", num_frames=1, feature_dtype="int4")
     assert list(tmp_path.iterdir()) == []
 
 

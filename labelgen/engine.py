@@ -1,0 +1,563 @@
+"""The default profile's label engine: the teacher works on window k+1 while window k is
+stitched, segmented, labelled and written.
+
+Six stages, each a function of one item, joined in order::
+
+    decode  ->  teacher  ->  stitch  ->  segment  ->  label  ->  write
+    windows     windows      frames      frames       frames     frames
+
+* **decode**: each window's new frames are decoded (by ``decode_workers`` threads) into a
+  preallocated ring of frames (:class:`FrameRing`) in which every window is a contiguous
+  (T, H, W, 3) uint8 view and shares the frames it has in common with the previous window:
+  no window is ever stacked, a frame is decoded once.
+* **teacher**: ``depth_teacher.predict`` on each window, in order.
+* **stitch**: the predictions stitched into one final depth per frame
+  (:class:`labelgen.windows.Stitcher`, fitted on a subsample), and each final frame's
+  segmenter request (its image a view of the ring).
+* **segment**: the segmenter's call, and nothing else, so that on an accelerator one call
+  follows another with next to no gap.
+* **label**: the depth resized to the image grid inside the boxes only
+  (:func:`labelgen.labels.resize_depth_regions`), the per-instance labels, the normalisation
+  sample.
+* **write**: :meth:`ShardWriter.add_frame`, frame after frame, in the calling thread.
+
+Overlapped (the default), decode, teacher, stitch, segment and label each run in a thread of
+their own, joined by bounded queues (:data:`DECODED_QUEUE` windows between decode and teacher,
+one between teacher and stitch, :data:`FRAME_QUEUE` frames after that), and the write stage runs
+in the calling thread, so that a Ctrl-C or a stop signal arrives where the writer's context
+manager removes the temp file. Memory stays flat: at most ``max_windows`` windows are in flight
+(decoded and not yet segmented), in a ring of 2 T + (max_windows - 1) S frames allocated once.
+Threads are enough: the heavy calls (OpenCV, torch, h5py, numpy's large loops, a CUDA call)
+release the GIL.
+
+A failure anywhere stops everything: the failing stage sets a stop flag that every stage checks
+between items and while it waits on a queue or for room in the ring; the calling thread then joins
+every thread and re-raises the first failure itself, the same exception, with a note naming the
+sequence and the stage (``labelgen: sequence MOT17-02 failed in the teacher stage``).
+
+Serial (``overlap=False``): the same stage functions, called one after another in the calling
+thread, decoding included: the reference the overlapped engine's shards equal.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Iterator
+
+import numpy as np
+
+from labelgen.errors import LabelgenError
+from labelgen.labels import (
+    FLAG_EMPTY_MASK, FLAG_SEGMENTER_FALLBACK, InstanceLabels, compute_labels, norm_sample, resize_depth,
+    resize_depth_regions,
+)
+from labelgen.mot import Sequence
+from labelgen.mot.sequence import Frame
+from labelgen.windows import FinalFrame, Stitcher, Window
+from teachers.base import DepthPrediction, DepthTeacher, MaskSet, SegmentRequest, Segmenter, WindowInput
+
+#: Decoded windows queued for the teacher: slack for when decoding is slowed down for a while.
+DECODED_QUEUE = 2
+#: Windows in flight when overlapped: one being decoded, DECODED_QUEUE waiting, one at the
+#: teacher, one being segmented.
+MAX_WINDOWS = DECODED_QUEUE + 3
+#: Frames queued between segment and label, and between label and write.
+FRAME_QUEUE = 8
+#: How often (seconds) a stage waiting on a queue looks at the stop flag.
+POLL = 0.05
+
+
+class _Stopped(Exception):
+    """Another stage failed (or the caller stopped): leave quietly."""
+
+
+@dataclass
+class Job:
+    """What the engine needs to label one sequence."""
+
+    seq: Sequence
+    depth_teacher: DepthTeacher
+    segmenter: Segmenter
+    windows: list[Window]
+    stitcher: Stitcher
+    features: tuple[str, ...] = ()  # feature maps to store, by name
+    feature_strides: dict[str, float] = field(default_factory=dict)
+    save_depth: bool = False
+    keep_overlaps: bool = False
+
+
+@dataclass
+class Totals:
+    """What the write stage counted, for the shard's root attributes and the run summary, and
+    where the time went (``labelgen`` prints none of it; ``benchmarks/bench_overlap.py`` does)."""
+
+    instances: int = 0
+    flagged: int = 0  # empty-mask or segmenter-fallback instances
+    samples: list[np.ndarray] = field(default_factory=list)  # per frame, for norm_constants
+    peak_windows: int = 0  # the most windows in flight at once (decoded, not yet segmented)
+    # Per stage: seconds spent in the stage's function, wall clock and its thread's CPU; the
+    # "(starved)" and "(blocked)" entries are its waits on its input and output queues, and
+    # "decode (ring full)" the decode stage's wait for room, which is also part of "decode".
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+    stage_cpu: dict[str, float] = field(default_factory=dict)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    @contextmanager
+    def clock(self, stage: str) -> Iterator[None]:
+        """Add the time spent in the block to ``stage``'s."""
+        wall, cpu = time.perf_counter(), time.thread_time()
+        try:
+            yield
+        finally:
+            wall, cpu = time.perf_counter() - wall, time.thread_time() - cpu
+            with self._lock:
+                self.stage_seconds[stage] = self.stage_seconds.get(stage, 0.0) + wall
+                self.stage_cpu[stage] = self.stage_cpu.get(stage, 0.0) + cpu
+
+    def timed(self, stage: str, outputs: Iterable[Any]) -> Iterator[Any]:
+        """``outputs`` (a stage's), the time spent producing them added to ``stage``'s."""
+        outputs = iter(outputs)
+        while True:
+            with self.clock(stage):
+                try:
+                    result = next(outputs)
+                except StopIteration:
+                    return
+            yield result
+
+
+# -- window arrays -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Placement:
+    """Where a window's frames go in the ring, and what fills them."""
+
+    begin: int  # ring slot of the window's first frame
+    loads: tuple[tuple[int, int], ...]  # (ring slot, frame index) to decode
+    copies: tuple[tuple[int, int], ...]  # (ring slot, ring slot it copies), in order, after the loads
+    need: int  # windows that must be segmented before this one is written
+
+
+class FrameRing:
+    """The frames of the windows in flight, in one preallocated (L, H, W, 3) uint8 array.
+
+    Each window is a contiguous view ``frames[begin:begin + T]`` (what ``WindowInput.images``
+    gets; it is valid while the window is in flight: a teacher or segmenter must not keep it).
+    A window that starts d frames after the previous one is placed d slots after it, so the
+    frames they share are already in place: every frame is decoded once and put in the ring
+    once, and no window is stacked; only when a window would run past the end does it start
+    over at slot 0, and then its shared frames are copied (once per lap of the ring). The placement of every window is planned up
+    front (the windows are known), with what must be decoded or copied, and how many windows
+    the segment stage must be done with before a window may be written: no more than
+    ``max_windows`` windows are ever in flight, and no window overwrites the frames of one still
+    being predicted or segmented. :meth:`wait_for_room` waits for that, or raises
+    :class:`_Stopped` once ``stop`` is set; without ``stop`` (the serial engine) it never waits.
+    """
+
+    def __init__(self, windows: list[Window], frame_shape: tuple[int, ...], max_windows: int,
+                 stop: threading.Event | None = None) -> None:
+        self.max_windows, self._stop = max(2, max_windows), stop
+        length = max((len(w.indices) for w in windows), default=1)
+        steps = [b.start - a.start for a, b in zip(windows, windows[1:])]
+        # The windows in flight span at most T + (max_windows - 1) S slots, and a window
+        # starting over at slot 0 needs T more that none of them uses.
+        capacity = 2 * length + (self.max_windows - 1) * max(steps, default=0)
+        while (placements := self._plan(windows, capacity)) is None:
+            capacity += length  # ends: with no window starting over, none overwrites another
+        self.placements = placements
+        self.frames = np.empty((capacity, *frame_shape), np.uint8)
+        self._segmented = 0  # windows the segment stage is done with (in order)
+        self.peak = 0  # the most windows in flight at once
+        self._cond = threading.Condition()
+
+    def _plan(self, windows: list[Window], capacity: int) -> list[_Placement] | None:
+        placements: list[_Placement] = []
+        for k, window in enumerate(windows):
+            previous: tuple[int, ...] = ()  # the previous window's frames, from ring slot ``before``
+            before = begin = 0
+            if k:
+                previous, before = windows[k - 1].indices, placements[k - 1].begin
+                begin = before + window.start - windows[k - 1].start
+                if begin + len(window.indices) > capacity:
+                    begin = 0
+            loads, copies, placed = [], [], {}
+            for slot, index in enumerate(window.indices):
+                position = begin + slot
+                if 0 <= position - before < len(previous) and previous[position - before] == index:
+                    placed.setdefault(index, position)  # shared with the previous window, in place
+                elif index in placed:  # a padded window repeats its last frame
+                    copies.append((position, placed[index]))
+                elif index in previous:  # shared, but this window starts over at slot 0
+                    copies.append((position, before + previous.index(index)))
+                    placed[index] = position
+                else:
+                    loads.append((position, index))
+                    placed[index] = position
+            written = [position for position, _ in loads + copies]
+            conflict = -1
+            for j in range(k - 1, max(-1, k - self.max_windows - 1), -1):
+                first, count = placements[j].begin, len(windows[j].indices)
+                if any(first <= position < first + count for position in written):
+                    conflict = j
+                    break
+            if k and conflict == k - 1:  # it would overwrite the window it shares frames with
+                return None
+            need = max(conflict + 1, k - self.max_windows + 1, 0)
+            placements.append(_Placement(begin, tuple(loads), tuple(copies), need))
+        return placements
+
+    def view(self, window: Window) -> np.ndarray:
+        begin = self.placements[window.number].begin
+        return self.frames[begin : begin + len(window.indices)]
+
+    def wait_for_room(self, window: Window) -> None:
+        """Wait until ``window``'s frames may be written."""
+        need = self.placements[window.number].need
+        with self._cond:
+            while self._segmented < need:
+                if self._stop is None:
+                    raise RuntimeError(f"window {window.number} waits for window {need - 1}, which is not done")
+                if self._stop.is_set():
+                    raise _Stopped
+                self._cond.wait(POLL)
+            self.peak = max(self.peak, window.number + 1 - self._segmented)
+
+    def segmented(self, window: Window) -> None:
+        """The segment stage is done with ``window``'s frames."""
+        with self._cond:
+            self._segmented = window.number + 1
+            self._cond.notify_all()
+
+
+# -- what passes between the stages --------------------------------------------------------------
+
+
+@dataclass
+class _Decoded:
+    window: Window
+    images: np.ndarray  # (T, H, W, 3) uint8, a view of the ring
+    slots: dict[int, int]  # frame index -> its (first) slot in the window
+
+
+@dataclass
+class _Predicted:
+    decoded: _Decoded
+    prediction: DepthPrediction
+
+
+@dataclass
+class _Stitched:
+    frame: Frame
+    final: FinalFrame
+    request: SegmentRequest  # its image is a view of the ring
+    full_depth: np.ndarray | None  # the depth on the image grid, when the segmenter needs it
+    last_of: Window | None  # the window whose last final frame this is
+
+
+@dataclass
+class _Segmented:
+    frame: Frame
+    final: FinalFrame
+    regions: np.ndarray
+    masks: MaskSet
+    full_depth: np.ndarray | None  # the depth on the image grid, when the segmenter needed it
+
+
+@dataclass
+class _Labelled:
+    segmented: _Segmented
+    labels: InstanceLabels
+    sample: np.ndarray
+
+
+# -- the stages ----------------------------------------------------------------------------------
+
+
+class _Stages:
+    """The six stage functions of one sequence; each takes one item and yields its outputs."""
+
+    def __init__(self, job: Job, ring: FrameRing, writer: Any, on_frame: Callable[[], None] | None,
+                 decode_pool: ThreadPoolExecutor | None) -> None:
+        self.job, self.ring, self.writer, self.on_frame, self.decode_pool = job, ring, writer, on_frame, decode_pool
+        self.width, self.height = job.seq.size
+        self.kind = job.depth_teacher.kind
+        self.totals = Totals()
+
+    # decode: Window -> _Decoded
+    def decode(self, window: Window) -> Iterator[_Decoded]:
+        ring = self.ring
+        placement = ring.placements[window.number]
+        with self.totals.clock("decode (ring full)"):
+            ring.wait_for_room(window)
+        if self.decode_pool is not None and len(placement.loads) > 1:
+            for future in [self.decode_pool.submit(self._load, *load) for load in placement.loads]:
+                future.result()  # a decoding error is raised here
+        else:
+            for load in placement.loads:
+                self._load(*load)
+        for position, source in placement.copies:
+            np.copyto(ring.frames[position], ring.frames[source])
+        slots: dict[int, int] = {}
+        for slot, index in enumerate(window.indices):
+            slots.setdefault(index, slot)
+        yield _Decoded(window, ring.view(window), slots)
+
+    def _load(self, position: int, index: int) -> None:
+        with self.totals.clock("decode images"):  # in the decode threads
+            np.copyto(self.ring.frames[position], self.job.seq.frame_at(index).load_image())
+
+    # teacher: _Decoded -> _Predicted
+    def teacher(self, decoded: _Decoded) -> Iterator[_Predicted]:
+        job, window = self.job, decoded.window
+        frames = [job.seq.frame_at(i) for i in window.indices]
+        prediction = job.depth_teacher.predict(
+            WindowInput(decoded.images, [f.image_path for f in frames], [f.frame for f in frames], job.seq.path),
+            job.features,
+        )
+        if prediction.kind != job.depth_teacher.kind:
+            raise LabelgenError(
+                f"depth teacher '{job.depth_teacher.name}' returned kind {prediction.kind.value}, "
+                f"declared {job.depth_teacher.kind.value}"
+            )
+        yield _Predicted(decoded, prediction)
+
+    # stitch: _Predicted -> _Stitched per final frame
+    def stitch(self, predicted: _Predicted) -> Iterator[_Stitched]:
+        job, decoded = self.job, predicted.decoded
+        finals = list(job.stitcher.add(decoded.window, predicted.prediction))
+        if not finals:  # plan_windows finalises at least the frames from one start to the next
+            raise RuntimeError(f"window {decoded.window.number} finalised no frame")
+        for number, final in enumerate(finals):
+            if final.index not in decoded.slots:  # and each in the last window that has it
+                raise RuntimeError(f"frame {final.index} was finalised after window {decoded.window.number}, which lacks it")
+            frame = job.seq.frame_at(final.index)
+            boxes = frame.boxes
+            regions = boxes.regions(self.width, self.height)
+            full = resize_depth(final.depth, self.width, self.height) if job.segmenter.uses_depth else None
+            request = SegmentRequest(
+                image=decoded.images[decoded.slots[final.index]],
+                boxes=boxes.xywh,
+                regions=regions,
+                track_ids=boxes.track_id,
+                image_path=frame.image_path,
+                sequence_dir=job.seq.path,
+                depth=full,
+                depth_kind=self.kind,
+            )
+            last = decoded.window if number == len(finals) - 1 else None
+            yield _Stitched(frame, final, request, full, last)
+
+    # segment: _Stitched -> _Segmented (only the segmenter's call, so that on an accelerator
+    # one call follows the other with next to no gap)
+    def segment(self, stitched: _Stitched) -> Iterator[_Segmented]:
+        request = stitched.request
+        if len(request):
+            masks = self.job.segmenter.segment(request)
+            masks.check_against(request)
+        else:
+            masks = MaskSet([], np.zeros(0, bool))
+        if stitched.last_of is not None:  # its images are no longer needed
+            self.ring.segmented(stitched.last_of)
+        yield _Segmented(stitched.frame, stitched.final, request.regions, masks, stitched.full_depth)
+
+    # label: _Segmented -> _Labelled
+    def label(self, segmented: _Segmented) -> Iterator[_Labelled]:
+        final, regions = segmented.final, segmented.regions
+        depth = segmented.full_depth
+        if depth is None:
+            depth = resize_depth_regions(final.depth, self.width, self.height, regions)
+        labels = compute_labels(
+            depth, self.kind, regions, segmented.masks, segmented.frame.boxes.clipped, self.job.keep_overlaps
+        )
+        yield _Labelled(segmented, labels, norm_sample(final.depth, self.kind))
+
+    # write: _Labelled -> the shard (in the calling thread)
+    def write(self, labelled: _Labelled) -> None:
+        job, segmented = self.job, labelled.segmented
+        frame, final = segmented.frame, segmented.final
+        self.writer.add_frame(
+            frame.frame,
+            str(frame.image_path.relative_to(job.seq.path)),
+            frame.boxes,
+            labelled.labels,
+            depth=final.depth if job.save_depth else None,
+            features={name: (final.features[name], job.feature_strides[name]) for name in job.features},
+        )
+        totals = self.totals
+        totals.samples.append(labelled.sample)
+        totals.instances += len(frame.boxes)
+        totals.flagged += int(np.count_nonzero(labelled.labels.flags & (FLAG_EMPTY_MASK | FLAG_SEGMENTER_FALLBACK)))
+        if self.on_frame is not None:
+            self.on_frame()
+
+
+# -- running them --------------------------------------------------------------------------------
+
+
+def run(job: Job, writer: Any, on_frame: Callable[[], None] | None = None, *, overlap: bool = True,
+        decode_workers: int = 2, max_windows: int = MAX_WINDOWS) -> Totals:
+    """Label every window of ``job`` into ``writer`` (a :class:`ShardWriter`, frames added in
+    order; the caller finishes it). ``overlap`` runs the stages side by side (see the module
+    docstring), else one after another in this thread; ``decode_workers`` threads decode each
+    window's new frames when overlapped (0: the decode stage's own thread). An exception of any
+    stage is raised here, with a note naming the sequence and the stage."""
+    width, height = job.seq.size
+    frame_shape = (height, width, 3)
+    if not overlap:
+        return _serial(_Stages(job, FrameRing(job.windows, frame_shape, 2), writer, on_frame, None))
+    return _Overlapped(job, writer, on_frame, decode_workers, max_windows, frame_shape).run()
+
+
+def _serial(stages: _Stages) -> Totals:
+    """Each item through every later stage before the next item: one thread, nothing overlaps."""
+    steps = [
+        ("decode", stages.decode), ("teacher", stages.teacher), ("stitch", stages.stitch), ("segment", stages.segment),
+        ("label", stages.label),
+    ]
+    seq, totals = stages.job.seq, stages.totals
+
+    def flow(level: int, item: Any) -> None:
+        if level == len(steps):
+            try:
+                with totals.clock("write"):
+                    stages.write(item)
+            except Exception as exc:
+                _name(exc, seq, "write")
+                raise
+            return
+        name, work = steps[level]
+        outputs = totals.timed(name, work(item))
+        while True:
+            try:
+                result = next(outputs)
+            except StopIteration:
+                return
+            except Exception as exc:
+                _name(exc, seq, name)
+                raise
+            flow(level + 1, result)
+
+    for window in stages.job.windows:
+        flow(0, window)
+    stages.totals.peak_windows = stages.ring.peak
+    return stages.totals
+
+
+def _name(exc: BaseException, seq: Sequence, stage: str) -> None:
+    """Say which sequence and stage ``exc`` came from (a note, shown with its traceback)."""
+    if isinstance(exc, Exception):
+        exc.add_note(f"labelgen: sequence {seq.name} failed in the {stage} stage")
+
+
+class _Overlapped:
+    """The stages in threads joined by bounded queues; the write stage in the calling thread."""
+
+    def __init__(self, job: Job, writer: Any, on_frame: Callable[[], None] | None, decode_workers: int,
+                 max_windows: int, frame_shape: tuple[int, ...]) -> None:
+        self.job = job
+        self.stop = threading.Event()
+        self._failure: tuple[str, BaseException] | None = None
+        self._lock = threading.Lock()
+        self._pool = ThreadPoolExecutor(decode_workers, thread_name_prefix="labelgen-decode") if decode_workers > 0 else None
+        self.stages = _Stages(job, FrameRing(job.windows, frame_shape, max_windows, self.stop), writer, on_frame, self._pool)
+
+    def run(self) -> Totals:
+        s = self.stages
+        links = [queue.Queue(DECODED_QUEUE), queue.Queue(1), queue.Queue(FRAME_QUEUE), queue.Queue(FRAME_QUEUE),
+                 queue.Queue(FRAME_QUEUE)]
+        plan = [
+            ("decode", s.decode, self.job.windows, links[0]),
+            ("teacher", s.teacher, links[0], links[1]),
+            ("stitch", s.stitch, links[1], links[2]),
+            ("segment", s.segment, links[2], links[3]),
+            ("label", s.label, links[3], links[4]),
+        ]
+        threads = [
+            threading.Thread(target=self._stage, args=step, name=f"labelgen-{step[0]}", daemon=True) for step in plan
+        ]
+        try:
+            for thread in threads:
+                thread.start()
+            try:
+                for item in self._items(links[-1], "write"):
+                    with s.totals.clock("write"):
+                        s.write(item)
+            except _Stopped:
+                pass
+            except Exception as exc:
+                _name(exc, self.job.seq, "write")
+                raise
+        finally:
+            self.stop.set()  # a no-op when every stage is done; otherwise they leave now
+            for thread in threads:
+                if thread.is_alive():
+                    thread.join()
+            if self._pool is not None:
+                self._pool.shutdown(wait=True, cancel_futures=True)
+        if self._failure is not None:
+            stage, exc = self._failure
+            _name(exc, self.job.seq, stage)
+            raise exc
+        s.totals.peak_windows = s.ring.peak
+        return s.totals
+
+    def _stage(self, name: str, work: Callable[[Any], Iterable[Any]], inbox: Any, outbox: queue.Queue) -> None:
+        try:
+            for item in self._items(inbox, name):
+                for result in self.stages.totals.timed(name, work(item)):
+                    self._put(outbox, result, name)
+            self._put(outbox, _END, name)
+        except _Stopped:
+            pass
+        except BaseException as exc:  # noqa: BLE001 - handed to the calling thread, raised there
+            with self._lock:
+                if self._failure is None:
+                    self._failure = (name, exc)
+            self.stop.set()
+
+    def _items(self, inbox: Any, stage: str) -> Iterator[Any]:
+        """The items of a queue up to its end marker, or of a list; :class:`_Stopped` once the
+        stop flag is set. The time spent waiting for them counts as ``stage``'s "(starved)"."""
+        if not isinstance(inbox, queue.Queue):
+            for item in inbox:
+                if self.stop.is_set():
+                    raise _Stopped
+                yield item
+            return
+        while True:
+            with self.stages.totals.clock(f"{stage} (starved)"):
+                item = self._get(inbox)
+            if item is _END:
+                return
+            if self.stop.is_set():
+                raise _Stopped
+            yield item
+
+    def _get(self, inbox: queue.Queue) -> Any:
+        while True:
+            try:
+                return inbox.get(timeout=POLL)
+            except queue.Empty:
+                if self.stop.is_set():
+                    raise _Stopped from None
+
+    def _put(self, outbox: queue.Queue, item: Any, stage: str) -> None:
+        """Hand ``item`` on; the time waiting for room counts as ``stage``'s "(blocked)"."""
+        with self.stages.totals.clock(f"{stage} (blocked)"):
+            while True:
+                if self.stop.is_set():
+                    raise _Stopped
+                try:
+                    outbox.put(item, timeout=POLL)
+                    return
+                except queue.Full:
+                    continue
+
+
+_END = object()  # the end of a stage's items
