@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from labelgen.mot import Sequence
+from teachers.base import sha256_file
 
 VERSION = 1
 ATTRIBUTE = "input_fingerprint"
@@ -38,12 +39,6 @@ def _sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def _sha256_file(path: Path, chunk: int = 1 << 20) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        while block := handle.read(chunk):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 class HashCache:
@@ -82,7 +77,7 @@ class HashCache:
         entry = self._entries.get(key)
         if entry is not None and entry.get("stamp") == stamp and isinstance(entry.get("sha256"), str):
             return entry["sha256"]
-        digest = _sha256_file(path)
+        digest = sha256_file(path)
         self._entries[key] = {"stamp": stamp, "sha256": digest}
         self._dirty = True
         return digest
@@ -126,7 +121,7 @@ def _listing(files: Iterable[Path], base: Path, verify: bool) -> dict[str, Any]:
         st = file.stat()
         stat_digest.update(f"{name}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
         if content_digest is not None:
-            content_digest.update(f"{name}\0{_sha256_file(file)}\n".encode())
+            content_digest.update(f"{name}\0{sha256_file(file)}\n".encode())
         count += 1
     out: dict[str, Any] = {"count": count, "stat": stat_digest.hexdigest()}
     if content_digest is not None:
@@ -210,8 +205,8 @@ def sequence_fingerprint(
     fingerprint: dict[str, Any] = {
         "version": VERSION,
         "source": str(seq.path.resolve()),
-        "seqinfo.ini": _sha256_file(seq.info.path),
-        "gt/gt.txt": _sha256_file(seq.gt_path) if seq.gt_path is not None else None,
+        "seqinfo.ini": sha256_file(seq.info.path),
+        "gt/gt.txt": sha256_file(seq.gt_path) if seq.gt_path is not None else None,
         "images": {"dir": str(image_dir.relative_to(base)) if image_dir.is_relative_to(base) else str(image_dir)}
         | _listing(seq.image_paths, base, verify),
         "teachers": {

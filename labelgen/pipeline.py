@@ -369,19 +369,14 @@ def label_sequence(
             flagged=flagged, seconds=time.perf_counter() - started,
         )
     window, stride, policy = check_window(depth_teacher, config.window, config.stride)
-    offered = depth_teacher.available_features()
-    unknown = [f for f in config.features if f not in offered]
-    if unknown:
-        raise ConfigError(
-            f"depth teacher '{depth_teacher.name}' offers no feature {', '.join(unknown)}; "
-            f"it offers: {', '.join(offered) or 'none'}"
-        )
+    depth_teacher.check_features(config.features)
     from labelgen import engine
 
     job = engine.Job(
         seq, depth_teacher, segmenter, plan_windows(seq.num_frames, window, stride, policy),
         Stitcher(depth_teacher.kind, teacher_aligns=depth_teacher.aligns_windows),
-        features=tuple(config.features), feature_strides={name: offered[name] for name in config.features},
+        features=tuple(config.features),
+        feature_strides={name: depth_teacher.available_features()[name] for name in config.features},
         save_depth=config.save_depth, keep_overlaps=config.keep_overlaps,
     )
     depth_teacher.start_sequence()

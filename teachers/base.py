@@ -468,6 +468,18 @@ class DepthTeacher(Teacher):
     def available_features(self) -> Mapping[str, float]:
         return self.feature_strides
 
+    def check_features(self, names: Sequence[str]) -> None:
+        """A ConfigError naming every feature of ``names`` this teacher does not offer."""
+        offered = self.available_features()
+        unknown = [name for name in names if name not in offered]
+        if unknown:
+            from labelgen.errors import ConfigError
+
+            raise ConfigError(
+                f"depth teacher '{self.name}' offers no feature {', '.join(unknown)}; "
+                f"it offers: {', '.join(offered) or 'none'}"
+            )
+
     def start_sequence(self) -> None:
         """Reset any per-sequence state; called before the first window of each sequence."""
 

@@ -238,13 +238,7 @@ def check_teachers(depth_teacher: DepthTeacher, segmenter: Segmenter, settings: 
             f"segmenter '{segmenter.name}' reads the frame's depth, which in the deptr-mot profile depends on the clip; "
             "use a segmenter that does not (sam2, edgetam, file, box, ellipse, grabcut)"
         )
-    offered = depth_teacher.available_features()
-    unknown = [f for f in settings.features if f not in offered]
-    if unknown:
-        raise ConfigError(
-            f"depth teacher '{depth_teacher.name}' offers no feature {', '.join(unknown)}; "
-            f"it offers: {', '.join(offered) or 'none'}"
-        )
+    depth_teacher.check_features(settings.features)
 
 
 def label_sequence(

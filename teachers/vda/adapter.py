@@ -167,7 +167,7 @@ class VideoDepthAnythingTeacher(DepthTeacher):
             prepare_frames_on_device,
         )
 
-        self._check_features(features)
+        self.check_features(features)
         frames, height, width = window.images.shape[:3]
         if frames > self.max_window:
             raise ConfigError(f"teacher 'vda': a window has at most {self.max_window} frames, got {frames}")
@@ -204,7 +204,7 @@ class VideoDepthAnythingTeacher(DepthTeacher):
         from teachers.vda.long_video import run_window
         from teachers.vda.preprocess import trainer_network_input
 
-        self._check_features(features)
+        self.check_features(features)
         frames, _, height, width = clip.images.shape
         if frames > self.max_window:
             raise ConfigError(f"teacher 'vda': a clip has at most {self.max_window} frames, got {frames}")
@@ -219,13 +219,6 @@ class VideoDepthAnythingTeacher(DepthTeacher):
                 name: FeatureMap(data=host[f"feature:{name}"], stride=self.feature_strides[name]) for name in features
             },
         )
-
-    def _check_features(self, features: Sequence[str]) -> None:
-        unknown = [name for name in features if name not in self.feature_strides]
-        if unknown:
-            raise ConfigError(
-                f"teacher 'vda': unknown feature(s) {', '.join(unknown)}; known: {', '.join(self.feature_strides)}"
-            )
 
     def _feature_dtype(self) -> "torch.dtype":
         """Feature maps leave the teacher as float16 on CUDA (half the bytes to copy), float32 on CPU."""

@@ -220,8 +220,8 @@ def test_a_replaced_checkpoint_at_the_same_path_is_redone(data, tmp_path, labell
 
 def test_the_checkpoint_hash_cache(tmp_path, monkeypatch):
     calls = []
-    real = fp._sha256_file
-    monkeypatch.setattr(fp, "_sha256_file", lambda path, *a: calls.append(Path(path)) or real(path, *a))
+    real = fp.sha256_file
+    monkeypatch.setattr(fp, "sha256_file", lambda path, *a: calls.append(Path(path)) or real(path, *a))
     checkpoint = tmp_path / "model.pth"
     checkpoint.write_bytes(b"a" * 4096)
     cache_file = tmp_path / fp.CACHE_NAME

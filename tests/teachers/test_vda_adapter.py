@@ -111,7 +111,7 @@ def test_bad_windows_and_features_are_refused(engine: VideoDepthAnythingTeacher)
     tiny = np.zeros((33, 14, 14, 3), dtype=np.uint8)
     with pytest.raises(ConfigError, match="at most 32 frames, got 33"):
         engine.predict(_window(tiny))
-    with pytest.raises(ConfigError, match="unknown feature.*depth_tokens"):
+    with pytest.raises(ConfigError, match="offers no feature depth_tokens"):
         engine.predict(_window(tiny[:2]), features=("depth_tokens",))
 
 
