@@ -346,6 +346,10 @@ def test_repeated_kills_leave_no_half_written_shard_and_a_rerun_matches_an_unint
             assert proc.returncode == -signal.SIGKILL
             left = _partials(out)
             assert sorted(p.name for p in remove_stale_partials(out)) == left
+        elif proc.returncode == -signum:
+            # The signal came after labelgen had finished and given the signal back to its default
+            # action (interpreter exit): every shard is complete, nothing is left behind.
+            assert sorted(p.name for p in out.glob("*.h5")) == sorted(uninterrupted), stderr
         else:
             assert proc.returncode == 128 + signum and f"interrupted by {name}" in stderr, stderr
         assert _partials(out) == []
