@@ -37,10 +37,15 @@ class _Person:
     color: np.ndarray  # (3,) uint8 RGB
 
 
-def _person_mask(h: int, w: int, cx: float, top: float, bottom: float, width_px: float) -> np.ndarray:
-    """Boolean (h, w) silhouette: head disc, torso ellipse, two legs."""
+def _person_mask(
+    region: tuple[int, int, int, int], cx: float, top: float, bottom: float, width_px: float
+) -> np.ndarray:
+    """Boolean silhouette (head disc, torso ellipse, two legs) on the pixels of ``region``
+    = (x0, y0, x1, y1), as (y1 - y0, x1 - x0): pixel centres at integer + 0.5 frame coordinates."""
+    x0, y0, x1, y1 = region
     height_px = bottom - top
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32) + 0.5
+    yy = (np.arange(y0, y1, dtype=np.float32) + 0.5)[:, None]
+    xx = (np.arange(x0, x1, dtype=np.float32) + 0.5)[None, :]
     head_r = 0.085 * height_px
     head_cy = top + head_r
     head = (xx - cx) ** 2 + (yy - head_cy) ** 2 <= head_r**2
@@ -52,6 +57,16 @@ def _person_mask(h: int, w: int, cx: float, top: float, bottom: float, width_px:
     left = legs_y & (np.abs(xx - (cx - width_px * 0.17)) <= leg_w / 2)
     right = legs_y & (np.abs(xx - (cx + width_px * 0.17)) <= leg_w / 2)
     return head | torso | left | right
+
+
+def _person_region(h: int, w: int, cx: float, top: float, bottom: float, width_px: float) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1) pixel bounds, clipped to the frame, holding every pixel the silhouette can
+    cover (one pixel of margin: the shapes are tested at pixel centres)."""
+    x0 = int(np.clip(np.floor(cx - width_px / 2) - 1, 0, w))
+    x1 = int(np.clip(np.ceil(cx + width_px / 2) + 1, 0, w))
+    y0 = int(np.clip(np.floor(top) - 1, 0, h))
+    y1 = int(np.clip(np.ceil(bottom) + 1, 0, h))
+    return x0, y0, x1, y1
 
 
 def _background(w: int, h: int, focal: float, horizon: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -81,8 +96,16 @@ def make_demo_sequence(
     num_people: int = 9,
     seed: int = 0,
     name: str = "DEMO-01",
+    wrap: bool = False,
+    distance: tuple[float, float] = (3.0, 10.0),
 ) -> Path:
-    """Write a synthetic sequence to ``root/train/<name>`` and return that folder."""
+    """Write a synthetic sequence to ``root/train/<name>`` and return that folder.
+
+    ``wrap``: a person who walks out of the view comes back in from the other side (long
+    sequences keep about ``num_people`` in view); off, they walk away for good (the demo).
+    ``distance``: (near, far) metres the people start at (they drift within 2.5 m nearer and
+    2 m farther); at 1920x1080, (8, 25) gives MOT17-like boxes of about 120-380 pixels high."""
+    near, far = distance
     rng = np.random.default_rng(seed)
     seq_dir = Path(root) / "train" / name
     for sub in ("img1", "depth", "masks", "gt"):
@@ -92,7 +115,7 @@ def make_demo_sequence(
     background, bg_depth = _background(width, height, focal, horizon, rng)
     people = []
     for k in range(num_people):
-        z = float(rng.uniform(3.0, 10.0))
+        z = float(rng.uniform(near, far))
         half_view = 0.35 * width / focal * z
         people.append(
             _Person(
@@ -109,7 +132,7 @@ def make_demo_sequence(
         image = background.astype(np.float32).copy()
         depth = bg_depth.copy()
         ids = np.zeros((height, width), np.uint16)
-        full_masks = {}
+        drawn = {}
         boxes = {}
         for person in sorted(people, key=lambda p: -p.z):  # far to near: painter's order
             s = focal / person.z
@@ -117,25 +140,29 @@ def make_demo_sequence(
             bottom = horizon + CAMERA_HEIGHT * s
             top = bottom - PERSON_HEIGHT * s
             wpx = PERSON_WIDTH * s
-            mask = _person_mask(height, width, cx, top, bottom, wpx)
-            if not mask.any():
+            region = _person_region(height, width, cx, top, bottom, wpx)
+            x0, y0, x1, y1 = region
+            crop = _person_mask(region, cx, top, bottom, wpx)
+            if not crop.any():
                 continue
             # A rounded body: the centre line is ~0.12 m nearer than the silhouette's edge.
-            xx = np.arange(width, dtype=np.float32) + 0.5
+            xx = np.arange(x0, x1, dtype=np.float32) + 0.5
             bulge = 0.12 * np.clip(1 - ((xx - cx) / (wpx / 2)) ** 2, 0, 1)
-            body_depth = (person.z - np.broadcast_to(bulge[None, :], (height, width))).astype(np.float32)
-            shade = 0.75 + 0.25 * np.broadcast_to((bulge / 0.12)[None, :], (height, width))
-            image[mask] = (person.color[None, :] * shade[mask][:, None]) + rng.normal(0, 6, (int(mask.sum()), 3))
-            depth[mask] = body_depth[mask]
-            ids[mask] = person.track_id
-            full_masks[person.track_id] = mask
+            body_depth = (person.z - np.broadcast_to(bulge[None, :], crop.shape)).astype(np.float32)
+            shade = 0.75 + 0.25 * np.broadcast_to((bulge / 0.12)[None, :], crop.shape)
+            image[y0:y1, x0:x1][crop] = (person.color[None, :] * shade[crop][:, None]) + rng.normal(
+                0, 6, (int(crop.sum()), 3)
+            )
+            depth[y0:y1, x0:x1][crop] = body_depth[crop]
+            ids[y0:y1, x0:x1][crop] = person.track_id
+            drawn[person.track_id] = (region, int(crop.sum()))
             boxes[person.track_id] = (cx - wpx / 2, top, wpx, bottom - top)
-        for track_id, mask in sorted(full_masks.items()):
-            visible = int(np.count_nonzero(ids == track_id))
+        for track_id, ((x0, y0, x1, y1), area) in sorted(drawn.items()):
+            visible = int(np.count_nonzero(ids[y0:y1, x0:x1] == track_id))
             if visible == 0:
                 continue
             x, y, w, h = boxes[track_id]
-            gt_lines.append(f"{f},{track_id},{x:.2f},{y:.2f},{w:.2f},{h:.2f},1,1,{visible / mask.sum():.5f}")
+            gt_lines.append(f"{f},{track_id},{x:.2f},{y:.2f},{w:.2f},{h:.2f},1,1,{visible / area:.5f}")
         stem = f"{f:06d}"
         rgb = np.clip(image, 0, 255).astype(np.uint8)
         cv2.imwrite(str(seq_dir / "img1" / f"{stem}.jpg"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 95])
@@ -143,7 +170,10 @@ def make_demo_sequence(
         cv2.imwrite(str(seq_dir / "masks" / f"{stem}.png"), ids)
         for person in people:
             person.x += person.vx
-            person.z = float(np.clip(person.z + person.vz, 2.5, 12.0))
+            person.z = float(np.clip(person.z + person.vz, near - 0.5, far + 2.0))
+            edge = (0.5 * width / focal) * person.z + PERSON_WIDTH  # just out of view, at its depth
+            if wrap and abs(person.x) > edge:
+                person.x = -np.sign(person.x) * edge
     (seq_dir / "gt" / "gt.txt").write_text("\n".join(gt_lines) + "\n")
     (seq_dir / "seqinfo.ini").write_text(
         "[Sequence]\n"
