@@ -151,18 +151,30 @@ def resolve_overlaps(
     n = len(masks)
     if n < 2:
         return masks
-    owner = np.full(shape, -1, dtype=np.int32)
-    key = np.where(np.isfinite(nearness), nearness, -np.inf)
+    boxes = regions.astype(np.int64)
+    # Only instances whose regions meet another's can lose pixels; the rest keep their mask
+    # (the same object), and the ownership map spans just the contested ones.
+    meets = (
+        (boxes[:, None, 0] < boxes[None, :, 2]) & (boxes[None, :, 0] < boxes[:, None, 2])
+        & (boxes[:, None, 1] < boxes[None, :, 3]) & (boxes[None, :, 1] < boxes[:, None, 3])
+    )
+    np.fill_diagonal(meets, False)
+    contested = np.flatnonzero(meets.any(axis=1))
+    resolved = list(masks)
+    if contested.size == 0:
+        return resolved
+    ox0, oy0 = boxes[contested, 0].min(), boxes[contested, 1].min()
+    ox1, oy1 = boxes[contested, 2].max(), boxes[contested, 3].max()
+    owner = np.full((oy1 - oy0, ox1 - ox0), -1, dtype=np.int32)
+    key = np.where(np.isfinite(nearness), nearness, -np.inf)[contested]
     # Paint farthest first so that nearer instances overwrite; stable order breaks ties.
-    order = np.lexsort((-np.arange(n), key))
-    for i in order:
-        x0, y0, x1, y1 = (int(v) for v in regions[i])
-        view = owner[y0:y1, x0:x1]
-        view[masks[i]] = i
-    resolved = []
-    for i in range(n):
-        x0, y0, x1, y1 = (int(v) for v in regions[i])
-        resolved.append(masks[i] & (owner[y0:y1, x0:x1] == i))
+    for i in contested[np.lexsort((-contested, key))]:
+        x0, y0, x1, y1 = (int(v) for v in boxes[i])
+        view = owner[y0 - oy0:y1 - oy0, x0 - ox0:x1 - ox0]
+        np.copyto(view, i, where=masks[i])
+    for i in contested:
+        x0, y0, x1, y1 = (int(v) for v in boxes[i])
+        resolved[i] = masks[i] & (owner[y0 - oy0:y1 - oy0, x0 - ox0:x1 - ox0] == i)
     return resolved
 
 
@@ -182,10 +194,17 @@ def compute_labels(
     n = regions.shape[0]
     crops = [depth[y0:y1, x0:x1] for x0, y0, x1, y1 in regions.tolist()]
     own = [m & valid_depth(c, kind) for m, c in zip(masks.masks, crops)]
+    # Each instance's valid values, sorted once: the median that decides overlaps, and (when
+    # the overlap resolution takes none of its pixels) every statistic below.
+    ordered: list[np.ndarray | None] = [_sorted(c[m]) for m, c in zip(own, crops)]
     if not keep_overlaps and n > 1:
-        medians = np.array([median_of_sorted(np.sort(c[m])) if m.any() else np.nan for m, c in zip(own, crops)])
+        medians = np.array([median_of_sorted(v) if v.size else np.nan for v in ordered])
         nearness = medians if kind.nearer_is_larger else -medians
-        own = resolve_overlaps(own, regions, nearness, depth.shape)
+        resolved = resolve_overlaps(own, regions, nearness, depth.shape)
+        for i, (before, after) in enumerate(zip(own, resolved)):
+            if after is not before and np.count_nonzero(after) != ordered[i].size:
+                ordered[i] = None  # lost pixels to a nearer instance: sorted again below
+        own = resolved
     out_depth = np.zeros(n, np.float32)
     out_median = np.zeros(n, np.float32)
     out_pixels = np.zeros(n, np.int32)
@@ -194,14 +213,16 @@ def compute_labels(
     flags[masks.fallback] |= FLAG_SEGMENTER_FALLBACK
     flags[clipped] |= FLAG_CLIPPED
     for i in range(n):
-        values = np.sort(crops[i][own[i]])  # one sort gives the median and every quantile
+        values = ordered[i]
+        if values is None:
+            values = _sorted(crops[i][own[i]])  # one sort gives the median and every quantile
         out_pixels[i] = values.size
         if values.size:
             out_depth[i] = values.mean(dtype=np.float64)
             out_median[i] = median_of_sorted(values)
         else:
             flags[i] |= FLAG_EMPTY_MASK
-            values = np.sort(crops[i][valid_depth(crops[i], kind)])
+            values = _sorted(crops[i][valid_depth(crops[i], kind)])
             if values.size == 0:  # no valid depth in the whole box
                 out_depth[i] = out_median[i] = np.nan
                 out_q[i] = np.nan
@@ -209,6 +230,12 @@ def compute_labels(
             out_depth[i] = out_median[i] = median_of_sorted(values)
         out_q[i] = quantiles_of_sorted(values)
     return InstanceLabels(out_depth, out_median, out_pixels, out_q, flags)
+
+
+def _sorted(gathered: np.ndarray) -> np.ndarray:
+    """``gathered`` (a fresh copy, from boolean indexing) sorted in place: one copy fewer than np.sort."""
+    gathered.sort()
+    return gathered
 
 
 def median_of_sorted(ascending: np.ndarray) -> float:
@@ -245,26 +272,12 @@ def histograms(quantiles: np.ndarray, low: float, high: float, kind: DepthKind) 
     norm = np.clip(norm, 0.0, 1.0)
     probs = np.linspace(0.0, 1.0, QUANTILES)
     edges = np.linspace(0.0, 1.0, HIST_BINS + 1)[1:-1]
-    for i in range(n):
-        q = norm[i]
-        if not np.all(np.isfinite(q)):
-            continue
-        # CDF at each inner edge: the fraction of values below it, interpolated between quantiles.
-        cdf = np.array([_cdf_at(q, probs, e) for e in edges])
+    for i in np.flatnonzero(np.isfinite(norm).all(axis=1)):
+        # CDF at each inner edge: the fraction of values below it, interpolated between the
+        # quantiles (np.interp takes the last of equal quantiles: q[j] <= edge < q[j + 1]).
+        cdf = np.interp(edges, norm[i], probs, left=0.0, right=1.0)
         out[i] = np.diff(np.concatenate([[0.0], cdf, [1.0]]))
     return out
-
-
-def _cdf_at(q: np.ndarray, probs: np.ndarray, x: float) -> float:
-    if x < q[0]:
-        return 0.0
-    if x >= q[-1]:
-        return 1.0
-    hi = int(np.searchsorted(q, x, side="right"))  # q[hi-1] <= x < q[hi]
-    lo = hi - 1
-    width = q[hi] - q[lo]
-    frac = 0.0 if width <= 0 else (x - q[lo]) / width
-    return float(probs[lo] + frac * (probs[hi] - probs[lo]))
 
 
 def norm_sample(depth: np.ndarray, kind: DepthKind, grid: int = 64) -> np.ndarray:

@@ -159,3 +159,50 @@ def test_constant_depth_normalises_to_the_middle() -> None:
     assert normalise(np.array([7.0], np.float32), low, high, DepthKind.METRIC)[0] == pytest.approx(0.5)
     hist = histograms(np.full((1, QUANTILES), 7.0, np.float32), low, high, DepthKind.METRIC)
     assert hist.sum() == pytest.approx(1.0) and hist[0, 4:6].sum() == pytest.approx(1.0)
+
+
+def _painted_by_hand(masks, regions, nearness, shape):
+    """Overlap resolution written the plain way: a full-frame owner map, every instance painted."""
+    owner = np.full(shape, -1)
+    key = np.where(np.isfinite(nearness), nearness, -np.inf)
+    for i in sorted(range(len(masks)), key=lambda i: (key[i], -i)):  # farthest first, first listed last
+        x0, y0, x1, y1 = regions[i]
+        owner[y0:y1, x0:x1][masks[i]] = i
+    return [m & (owner[y0:y1, x0:x1] == i) for i, (m, (x0, y0, x1, y1)) in enumerate(zip(masks, regions.tolist()))]
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_overlap_resolution_equals_a_full_frame_painter(seed):
+    from labelgen.labels import resolve_overlaps
+
+    rng = np.random.default_rng(seed)
+    h, w, n = 40, 60, int(rng.integers(2, 9))
+    x0, y0 = rng.integers(0, w - 1, n), rng.integers(0, h - 1, n)
+    regions = np.stack([x0, y0, x0 + rng.integers(0, 20, n), y0 + rng.integers(0, 20, n)], 1).clip(0, [w, h, w, h])
+    regions = regions.astype(np.int32)
+    masks = [rng.random((y1 - y0, x1 - x0)) < 0.7 for x0, y0, x1, y1 in regions.tolist()]
+    nearness = rng.choice([1.0, 2.0, 3.0, np.nan], n)  # ties and unknowns too
+    got = resolve_overlaps(masks, regions, nearness, (h, w))
+    for a, b in zip(got, _painted_by_hand(masks, regions, nearness, (h, w))):
+        assert np.array_equal(a, b)
+
+
+def test_instances_that_meet_no_other_keep_their_own_mask():
+    from labelgen.labels import resolve_overlaps
+
+    regions = np.array([[0, 0, 4, 4], [4, 0, 8, 4], [2, 2, 6, 6]], np.int32)  # 0 and 1 touch, 2 meets both
+    masks = [np.ones((4, 4), bool) for _ in range(3)]
+    lone = np.array([[0, 0, 2, 2], [5, 5, 7, 7]], np.int32)
+    got = resolve_overlaps(masks[:2], lone, np.array([1.0, 2.0]), (8, 8))
+    assert got[0] is masks[0] and got[1] is masks[1]
+    got = resolve_overlaps(masks, regions, np.array([1.0, 2.0, 3.0]), (8, 8))
+    assert not got[0][2:, 2:].any() and not got[1][2:, :2].any() and got[2].all()
+
+
+def test_labels_of_instances_that_lost_pixels_use_only_the_pixels_they_kept():
+    depth = np.zeros((4, 8), np.float32)
+    depth[:, :4], depth[:, 4:] = 5.0, 2.0  # the right half is nearer
+    regions = np.array([[0, 0, 6, 4], [4, 0, 8, 4]], np.int32)
+    labels = compute_labels(depth, DepthKind.METRIC, regions, full_masks(regions), np.zeros(2, bool))
+    assert labels.depth.tolist() == [5.0, 2.0] and labels.mask_pixels.tolist() == [16, 16]
+    assert labels.quantiles[0].min() == 5.0 and labels.depth_median[0] == 5.0
