@@ -213,8 +213,11 @@ class FrameRing:
         return placements
 
     def view(self, window: Window) -> np.ndarray:
+        """``window``'s frames, (T, H, W, 3) uint8, read-only (teachers see the ring itself)."""
         begin = self.placements[window.number].begin
-        return self.frames[begin : begin + len(window.indices)]
+        view = self.frames[begin : begin + len(window.indices)]
+        view.flags.writeable = False
+        return view
 
     def wait_for_room(self, window: Window) -> None:
         """Wait until ``window``'s frames may be written."""
@@ -310,7 +313,10 @@ class _Stages:
 
     def _load(self, position: int, index: int) -> None:
         with self.totals.clock("decode images"):  # in the decode threads
-            np.copyto(self.ring.frames[position], self.job.seq.frame_at(index).load_image())
+            target = self.ring.frames[position]
+            image = self.job.seq.frame_at(index).load_image(out=target)
+            if image is not target:
+                np.copyto(target, image)
 
     # teacher: _Decoded -> _Predicted
     def teacher(self, decoded: _Decoded) -> Iterator[_Predicted]:

@@ -215,6 +215,8 @@ class WindowInput:
 
     ``images`` is (T, H, W, 3) uint8 RGB; ``image_paths`` and ``frames`` (gt frame numbers)
     have T entries. ``sequence_dir`` lets file-based teachers find their per-frame files.
+    ``images`` is a read-only view of the engine's frame ring, valid during the call only: a
+    teacher that keeps pixels past its return copies them.
     """
 
     images: np.ndarray
@@ -262,7 +264,9 @@ class DepthPrediction:
     """What a depth teacher returns for a window.
 
     ``depth`` is (T, h, w) float32 in the units of ``kind``; ``features`` maps a feature
-    name to its :class:`FeatureMap` (only the names that were asked for).
+    name to its :class:`FeatureMap` (only the names that were asked for). The arrays are the
+    caller's once returned: the engine keeps views of them until their frames are written, so
+    a teacher must not reuse or change them afterwards.
     """
 
     depth: np.ndarray
@@ -288,6 +292,7 @@ class SegmentRequest:
     clipped to the image. ``regions`` (N, 4) int32 x0, y0, x1, y1: the integer pixel region of
     each box (half-open), the grid every returned mask is cropped to. ``depth`` is the frame's
     final depth map resized to (H, W) float32, or None; ``depth_kind`` says how to read it.
+    ``image`` is a view of the engine's frame ring, valid during the call only.
     """
 
     image: np.ndarray

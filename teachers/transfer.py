@@ -35,10 +35,20 @@ def to_device(array: np.ndarray, device: "torch.device | str") -> "torch.Tensor"
     """
     import torch
 
-    tensor = torch.from_numpy(np.ascontiguousarray(array))
-    if not is_cuda(device):
-        return tensor.to(device)
-    return tensor.pin_memory().to(device, non_blocking=True)
+    array = np.ascontiguousarray(array)
+    if is_cuda(device):
+        staging = torch.empty(array.shape, dtype=_torch_dtype(array.dtype), pin_memory=True)
+        np.copyto(staging.numpy(), array)  # one copy, into pinned memory (also of read-only views)
+        return staging.to(device, non_blocking=True)
+    if not array.flags.writeable:  # e.g. the engine's frames: a tensor may be written to
+        array = array.copy()
+    return torch.from_numpy(array).to(device)
+
+
+def _torch_dtype(dtype: np.dtype) -> "torch.dtype":
+    import torch
+
+    return torch.from_numpy(np.empty(0, dtype)).dtype
 
 
 def to_host(

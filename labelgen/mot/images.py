@@ -13,17 +13,30 @@ JPEG_SOI = b"\xff\xd8"
 JPEG_EOI = b"\xff\xd9"
 
 
-def load_rgb(path: Path, expected_size: tuple[int, int] | None = None) -> np.ndarray:
+try:  # libjpeg-turbo through a small wheel: the same pixels as OpenCV's decoder, about 2x faster
+    import simplejpeg
+except ImportError:  # pragma: no cover - a dependency; OpenCV decodes JPEGs without it
+    simplejpeg = None
+
+#: JPEG colour spaces simplejpeg converts to RGB exactly as OpenCV does (CMYK/YCCK go to OpenCV).
+_SIMPLEJPEG_SPACES = ("YCbCr", "Gray", "RGB")
+
+
+def load_rgb(path: Path, expected_size: tuple[int, int] | None = None, out: np.ndarray | None = None) -> np.ndarray:
     """Decode ``path`` to (H, W, 3) uint8 RGB.
 
     ``expected_size`` is (width, height) from ``seqinfo.ini``; a different size is an error,
-    since every box and label would be on the wrong grid.
+    since every box and label would be on the wrong grid. ``out``, an (H, W, 3) uint8 C-contiguous
+    array of the image's size, receives the pixels (saves a copy; the result is then ``out``).
+    JPEGs are decoded by simplejpeg (libjpeg-turbo, pixels identical to OpenCV's, a corrupt
+    entropy stream is an error rather than grey), other formats by OpenCV.
     """
     path = Path(path)
     try:
         data = path.read_bytes()
     except OSError as exc:
         raise DataError(f"cannot read image: {exc.strerror or exc}", path) from None
+    image = None
     if path.suffix.lower() in (".jpg", ".jpeg"):
         if not data:
             raise DataError("corrupt JPEG: empty file (0 bytes)", path)
@@ -34,6 +47,46 @@ def load_rgb(path: Path, expected_size: tuple[int, int] | None = None) -> np.nda
         # some writers pad after it, hence the 4 KiB look-back.
         if JPEG_EOI not in data[-4096:]:
             raise DataError("truncated JPEG: no end-of-image marker", path)
+        if simplejpeg is not None:
+            image = _decode_jpeg(data, path, expected_size, out)
+    if image is None:
+        image = _decode_cv2(data, path, expected_size, out)
+    return image
+
+
+def _check_size(width: int, height: int, path: Path, expected_size: tuple[int, int] | None) -> None:
+    if expected_size is not None and (width, height) != tuple(expected_size):
+        raise DataError(
+            f"image is {width}x{height} but seqinfo.ini says {expected_size[0]}x{expected_size[1]}", path
+        )
+
+
+def _fits(out: np.ndarray | None, height: int, width: int) -> bool:
+    return (
+        out is not None and out.shape == (height, width, 3) and out.dtype == np.uint8 and out.flags.c_contiguous
+    )
+
+
+def _decode_jpeg(
+    data: bytes, path: Path, expected_size: tuple[int, int] | None, out: np.ndarray | None
+) -> np.ndarray | None:
+    """simplejpeg's decode, or None for a colour space it does not convert as OpenCV does."""
+    try:
+        height, width, space, _ = simplejpeg.decode_jpeg_header(data)
+    except ValueError as exc:
+        raise DataError(f"corrupt JPEG: cannot read its header ({exc})", path) from None
+    if space not in _SIMPLEJPEG_SPACES:
+        return None
+    _check_size(width, height, path, expected_size)
+    try:
+        return simplejpeg.decode_jpeg(data, colorspace="RGB", buffer=out if _fits(out, height, width) else None)
+    except ValueError as exc:  # e.g. "Corrupt JPEG data: premature end of data segment"
+        raise DataError(f"corrupt JPEG: {exc}", path) from None
+
+
+def _decode_cv2(
+    data: bytes, path: Path, expected_size: tuple[int, int] | None, out: np.ndarray | None
+) -> np.ndarray:
     if not data:  # OpenCV asserts on an empty buffer
         raise DataError("empty image file (0 bytes)", path)
     try:
@@ -42,12 +95,9 @@ def load_rgb(path: Path, expected_size: tuple[int, int] | None = None) -> np.nda
         raise DataError(f"cannot decode image: {str(exc).strip().splitlines()[-1]}", path) from None
     if image is None:
         raise DataError("cannot decode image (corrupt or unsupported format)", path)
-    if expected_size is not None:
-        width, height = expected_size
-        if image.shape[1] != width or image.shape[0] != height:
-            raise DataError(
-                f"image is {image.shape[1]}x{image.shape[0]} but seqinfo.ini says {width}x{height}", path
-            )
+    _check_size(image.shape[1], image.shape[0], path, expected_size)
+    if _fits(out, image.shape[0], image.shape[1]):
+        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB, dst=out)
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 

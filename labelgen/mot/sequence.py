@@ -49,9 +49,10 @@ class Frame:
     boxes: Boxes
     size: tuple[int, int]  # (width, height) from seqinfo.ini
 
-    def load_image(self) -> np.ndarray:
-        """(H, W, 3) uint8 RGB; an unreadable, corrupt or wrongly sized image is a DataError."""
-        return load_rgb(self.image_path, self.size)
+    def load_image(self, out: np.ndarray | None = None) -> np.ndarray:
+        """(H, W, 3) uint8 RGB (into ``out`` when it fits, see :func:`load_rgb`); an unreadable,
+        corrupt or wrongly sized image is a DataError."""
+        return load_rgb(self.image_path, self.size, out)
 
 
 @dataclass

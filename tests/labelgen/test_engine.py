@@ -228,10 +228,10 @@ def test_a_failing_stage_is_raised_naming_the_sequence_and_leaves_no_shard_and_n
 
         load = Frame.load_image
 
-        def corrupt(frame):
+        def corrupt(frame, out=None):
             if frame.frame == 7:
                 raise DataError("corrupt JPEG", frame.image_path)
-            return load(frame)
+            return load(frame, out)
 
         monkeypatch.setattr(Frame, "load_image", corrupt)
         expected = (DataError, "000007.jpg: corrupt JPEG")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -52,6 +54,17 @@ def test_empty_jpeg(tmp_path):
 
 
 def test_garbage_with_jpeg_markers_fails_to_decode(tmp_path):
+    path = tmp_path / "000001.jpg"
+    path.write_bytes(b"\xff\xd8" + bytes(range(256)) * 8 + b"\xff\xd9")
+    with pytest.raises(DataError) as err:
+        load_rgb(path)
+    assert str(err.value).startswith(f"{path}: corrupt JPEG: cannot read its header (")
+
+
+def test_garbage_with_jpeg_markers_fails_in_opencv_too(tmp_path, monkeypatch):
+    import labelgen.mot.images as images
+
+    monkeypatch.setattr(images, "simplejpeg", None)  # OpenCV decodes every format then
     path = tmp_path / "000001.jpg"
     path.write_bytes(b"\xff\xd8" + bytes(range(256)) * 8 + b"\xff\xd9")
     with pytest.raises(DataError) as err:
@@ -173,3 +186,63 @@ def test_opencv_errors_become_data_errors(tmp_path, write_jpeg, monkeypatch):
     with pytest.raises(DataError) as err:
         load_rgb(path)
     assert err.value.path == path and str(err.value).startswith(f"{path}: cannot decode image: OpenCV")
+
+
+MOT17_JPEGS = sorted((Path(__file__).resolve().parents[2] / "data" / "MOT17-mini").glob("*/*/img1/*.jpg"))
+
+
+@pytest.mark.parametrize("path", MOT17_JPEGS, ids=lambda p: p.name)
+def test_jpegs_decode_to_opencvs_pixels(path):
+    import cv2
+
+    expected = cv2.cvtColor(cv2.imread(str(path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    assert np.array_equal(load_rgb(path), expected)
+
+
+def test_mot17_jpegs_are_in_the_test_data():
+    assert len(MOT17_JPEGS) == 4
+
+
+@pytest.mark.parametrize("decoder", ["simplejpeg", "opencv"])
+@pytest.mark.parametrize("suffix", [".jpg", ".png"])
+def test_out_receives_the_pixels(tmp_path, write_jpeg, monkeypatch, decoder, suffix):
+    import labelgen.mot.images as images
+
+    if decoder == "opencv":
+        monkeypatch.setattr(images, "simplejpeg", None)
+    path = write_jpeg(tmp_path / f"a{suffix}", 64, 48, rgb=(200, 40, 90))
+    out = np.zeros((48, 64, 3), np.uint8)
+    image = load_rgb(path, (64, 48), out=out)
+    assert image is out or np.shares_memory(image, out)
+    assert np.array_equal(out, load_rgb(path))
+
+
+def test_out_of_another_size_is_not_used(tmp_path, write_jpeg):
+    path = write_jpeg(tmp_path / "a.jpg", 64, 48)
+    out = np.zeros((10, 10, 3), np.uint8)
+    image = load_rgb(path, out=out)
+    assert image.shape == (48, 64, 3) and not np.shares_memory(image, out) and not out.any()
+
+
+def test_corrupt_entropy_data_is_an_error_not_grey(tmp_path, write_jpeg):
+    """OpenCV fills the rest of a damaged JPEG with grey and warns on stderr; we refuse it."""
+    good = write_jpeg(tmp_path / "a.jpg", 256, 192).read_bytes()
+    path = tmp_path / "000007.jpg"
+    path.write_bytes(good[: len(good) // 2] + b"\xff\xd9")  # end marker present, data cut
+    with pytest.raises(DataError) as err:
+        load_rgb(path)
+    assert err.value.path == path and "corrupt JPEG" in str(err.value)
+
+
+def test_cmyk_jpeg_goes_to_opencv(tmp_path, monkeypatch):
+    import labelgen.mot.images as images
+
+    calls = []
+    monkeypatch.setattr(images.simplejpeg, "decode_jpeg_header", lambda data: (48, 64, "CMYK", "444"))
+    real = images._decode_cv2
+    monkeypatch.setattr(images, "_decode_cv2", lambda *a: calls.append(1) or real(*a))
+    import cv2
+
+    path = tmp_path / "a.jpg"
+    cv2.imwrite(str(path), np.full((48, 64, 3), 90, np.uint8))
+    assert load_rgb(path).shape == (48, 64, 3) and calls == [1]
