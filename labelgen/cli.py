@@ -267,7 +267,7 @@ def teachers() -> None:
 @click.option("--depth", default="groundplane", show_default=True, help="Depth teacher spec: NAME[:key=value,...] (see `labelgen teachers`).")
 @click.option("--segmenter", default="occluder", show_default=True, help="Segmenter spec: NAME[:key=value,...].")
 @click.option("--window", type=int, default=8, show_default=True, help="Frames per depth-teacher window (B).")
-@click.option("--stride", type=int, default=4, show_default=True, help="Frames between window starts (S).")
+@click.option("--stride", type=int, default=4, show_default=True, help="Frames between window starts (S). Per-frame stand-ins (--depth file, groundplane) run windows side by side (S = B): overlap would only repeat their work.")
 @click.option("--features", help="Comma-separated teacher feature maps to store (e.g. layer_2,layer_3,layer_4).")
 @click.option("--save-depth", is_flag=True, help="Also store the stitched depth map of every frame (float16).")
 @click.option("--keep-overlaps", is_flag=True, help="Let overlapping masks share pixels (default: the nearest instance takes them).")

@@ -291,6 +291,8 @@ def check_collisions(seqs: list[Sequence], out_dir: Path) -> None:
 
 def check_window(teacher: DepthTeacher, window: int, stride: int) -> tuple[int, int, str]:
     """The (window, stride, policy) to run with, or a ConfigError."""
+    if stride > window:
+        raise ConfigError(f"stride {stride} > window {window} would skip frames")
     if teacher.required_window is not None:
         need = tuple(teacher.required_window)
         if (window, stride) != need:
@@ -303,6 +305,11 @@ def check_window(teacher: DepthTeacher, window: int, stride: int) -> tuple[int, 
         raise ConfigError(
             f"--window {window} is longer than depth teacher '{teacher.name}' accepts (at most {teacher.max_window} frames)"
         )
+    if teacher.frames_are_independent:
+        # Each frame's depth depends on that frame alone: overlapping windows would predict
+        # the shared frames again and blend identical maps. Windows side by side (the shard
+        # records this stride).
+        return window, window, "cover"
     return window, stride, "cover"
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -69,6 +70,7 @@ class FileDepth(DepthTeacher):
             min=0.0, min_exclusive=True,
         ),
         "kind": Option(str, "metric", "what the values mean", choices=tuple(k.value for k in DepthKind)),
+        "threads": Option(int, 2, "maps read side by side", min=1, affects_labels=False),
     }
 
     def __init__(self, device: str = "cpu", **options) -> None:
@@ -79,6 +81,7 @@ class FileDepth(DepthTeacher):
         self._applied: dict[str, float] = {}  # data type -> multiplier, for the current sequence
         # (h, w) the maps' aspect is checked against: None = the window's frames; () = no check
         self._frame_size: tuple[int, ...] | None = None
+        self._readers: ThreadPoolExecutor | None = None  # made on first use
 
     def start_sequence(self) -> None:
         self._applied = {}
@@ -108,7 +111,11 @@ class FileDepth(DepthTeacher):
         record["scale_applied"] = applied
         return record
 
-    def _read(self, sequence_dir: Path, image_path: Path, image_size: tuple[int, ...]) -> np.ndarray:
+    def _read(
+        self, sequence_dir: Path, image_path: Path, image_size: tuple[int, ...], out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The map for ``image_path`` as float32 in the unit of ``kind``, written into ``out``
+        when it is given and of the map's shape (saves a copy)."""
         folder = Path(sequence_dir) / self.dir
         npy, png = folder / f"{image_path.stem}.npy", folder / f"{image_path.stem}.png"
         if npy.is_file():
@@ -130,7 +137,10 @@ class FileDepth(DepthTeacher):
             raise DataError(f"depth map must be 2-D (h, w), got shape {getattr(depth, 'shape', None)}", path)
         if image_size:
             self._check_aspect(depth.shape, image_size, path)
-        return depth.astype(np.float32) * np.float32(self.scale_for(depth, path))
+        scale = np.float32(self.scale_for(depth, path))
+        if out is None or out.shape != depth.shape:
+            return depth.astype(np.float32) * scale
+        return np.multiply(depth, scale, out=out, dtype=np.float32, casting="unsafe")
 
     @staticmethod
     def _check_aspect(shape: tuple[int, ...], image_size: tuple[int, ...], path: Path) -> None:
@@ -164,8 +174,27 @@ class FileDepth(DepthTeacher):
         if features:
             raise ConfigError(f"depth teacher 'file' offers no features (asked for {', '.join(features)})")
         size = tuple(window.images.shape[1:3]) if self._frame_size is None else self._frame_size
-        maps = [self._read(window.sequence_dir, Path(p), size) for p in window.image_paths]
-        shapes = {m.shape for m in maps}
-        if len(shapes) > 1:
-            raise DataError(f"depth maps of one sequence differ in size: {sorted(shapes)}", window.sequence_dir / self.dir)
-        return DepthPrediction(np.stack(maps), self.kind)
+        paths = [Path(p) for p in window.image_paths]
+        # Maps are written in place into one array of the frames' size (no stack); a map of
+        # another size (resized later, with the others) comes back as its own array.
+        out = np.empty((len(paths), *window.images.shape[1:3]), np.float32)
+        # PNG decoding releases the GIL: the maps of a window are read side by side.
+        maps = [
+            future.result()  # the first error is raised here
+            for future in [self._pool().submit(self._read, window.sequence_dir, p, size, out[i]) for i, p in enumerate(paths)]
+        ]
+        shapes = [m.shape for m in maps]
+        if any(shape != shapes[0] for shape in shapes):
+            odd = next(i for i, shape in enumerate(shapes) if shape != shapes[0])
+            raise DataError(
+                f"depth maps of one sequence differ in size: {shapes[0]} ({paths[0].stem}) and {shapes[odd]}",
+                Path(window.sequence_dir) / self.dir / paths[odd].stem,
+            )
+        if maps[0].shape != out.shape[1:]:
+            out = np.stack(maps)
+        return DepthPrediction(out, self.kind)
+
+    def _pool(self) -> ThreadPoolExecutor:
+        if self._readers is None:
+            self._readers = ThreadPoolExecutor(self.config["threads"], thread_name_prefix="depth-file")
+        return self._readers

@@ -44,9 +44,10 @@ class OccluderSegmenter(Segmenter):
             raise ConfigError("segmenter 'occluder' needs the depth teacher's map; none was given")
         depth, kind, tol = request.depth, request.depth_kind, self.config["tolerance"]
         n = len(request)
+        regions = [request.region_of(i) for i in range(n)]
         crops, modes, near = [], np.zeros(n), []
         for i in range(n):
-            x0, y0, x1, y1 = request.region_of(i)
+            x0, y0, x1, y1 = regions[i]
             crop = depth[y0:y1, x0:x1]
             bx, by, bw, bh = (float(v) for v in request.boxes[i])
             k = self.config["core"]
@@ -61,9 +62,9 @@ class OccluderSegmenter(Segmenter):
         masks = []
         for i in range(n):
             mask = near[i].copy()
-            x0, y0, x1, y1 = request.region_of(i)
+            x0, y0, x1, y1 = regions[i]
             for j in np.flatnonzero(nearness > nearness[i]):
-                a0, b0, a1, b1 = request.region_of(int(j))
+                a0, b0, a1, b1 = regions[j]
                 ix0, iy0, ix1, iy1 = max(x0, a0), max(y0, b0), min(x1, a1), min(y1, b1)
                 if ix0 >= ix1 or iy0 >= iy1:
                     continue

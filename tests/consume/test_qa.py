@@ -119,8 +119,8 @@ def test_demo_numbers_match_independent_values(demo, demo_report):
     assert worst["track"] == changes.idxmax() and worst["steps"] == 23
     for track in q["worst_tracks"]:
         assert track["mean_change"] == pytest.approx(changes[track["track"]], abs=2e-6)
-    # seams: exact depth has none (metric depth is not rescaled; the cross-fade mixes equal values)
-    assert q["windows"]["windows"] == 5 and q["windows"]["boundaries"] == 4
+    # seams: exact depth has none (per-frame depth: 24 frames in 3 windows of 8 side by side)
+    assert q["windows"]["windows"] == 3 and q["windows"]["boundaries"] == 2
     assert 0.5 < m["boundary_jump_ratio"] < 2 and m["window_scale_min"] == 1.0
     # geometry: every frame's rank correlation, computed from the truth and pandas ranks
     corr = {int(f): frame_corr(g, "truth") for f, g in df.groupby("frame")}
@@ -218,9 +218,9 @@ def inject(src: Path, dst: Path, name: str, edit) -> Path:
 def test_injected_faults_are_caught_by_their_criterion_and_fail_on(demo, demo_report, tmp_path):
     low_high = {}
 
-    def seam(f):  # +2 m from frame 13 on: row 12 starts the region of window 3 (window 8, stride 4)
+    def seam(f):  # +2 m from frame 9 on: row 8 starts window 2 (per-frame depth: windows of 8 side by side)
         depth = f["instances/depth"][()]
-        depth[f["instances/frame"][()] >= 13] += 2.0
+        depth[f["instances/frame"][()] >= 9] += 2.0
         f["instances/depth"][...] = depth
         low_high["span"] = float(f.attrs["depth_norm_high"] - f.attrs["depth_norm_low"])
 
@@ -258,8 +258,8 @@ def test_injected_faults_are_caught_by_their_criterion_and_fail_on(demo, demo_re
     assert s["boundary_jump_ratio"] > 10 * clean["boundary_jump_ratio"]
     assert s["boundary_jump_p95"] == pytest.approx(2.0 / low_high["span"], rel=0.05)
     seam_ds = next(ds for ds in summary["datasets"] if ds["name"] == "inject/SEAM")
-    assert {r["frame"] for r in seam_ds["outliers"]["boundary_jump"][:9]} == {13}
-    assert {r["frame"] for r in seam_ds["outliers"]["temporal_step"][:9]} == {13}
+    assert {r["frame"] for r in seam_ds["outliers"]["boundary_jump"][:9]} == {9}
+    assert {r["frame"] for r in seam_ds["outliers"]["temporal_step"][:9]} == {9}
     # the shuffled track: the worst track, by far
     shuffled = sequence(summary, "SHUFFLE")
     assert shuffled["worst_tracks"][0]["track"] == 1

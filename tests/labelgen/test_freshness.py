@@ -454,9 +454,11 @@ def test_concurrent_runs_with_two_configs_leave_whole_shards_and_say_what_they_r
         path = out / f"{name}.h5"
         assert validate_shard(path) == []
         with h5py.File(path) as f:  # each shard is one configuration's, whole
-            stride = int(f.attrs["stride"])
-            assert f.attrs["config_hash"] == hashes[stride]
-            written[name] = stride
+            # (per-frame file depth runs windows side by side whatever --stride asked for: the
+            # configuration is told by its hash, not by the stride the windows ran with)
+            by_hash = {h: stride for stride, h in hashes.items()}
+            assert f.attrs["config_hash"] in by_hash and int(f.attrs["stride"]) == 4
+            written[name] = by_hash[f.attrs["config_hash"]]
     assert _leftovers(out) == []
     # A later run with stride 1 says how many shards of the other configuration it replaced.
     res = subprocess.run(_cli(tmp_path / "data", out, "--stride", "1"), capture_output=True, text=True, timeout=120, cwd=REPO)

@@ -30,7 +30,7 @@ def test_exact_depth_and_exact_masks_reproduce_the_truth(demo_root, tmp_path):
             assert depth == pytest.approx(truth[(int(frame), int(track))], abs=2e-4)  # mm PNG rounding only
         assert shard.depth_kind.value == "metric"
         assert shard.attrs["teachers"]["depth"] == {
-            "name": "file", "stand_in": True, "options": {"dir": "depth", "scale": None, "kind": "metric"},
+            "name": "file", "stand_in": True, "options": {"dir": "depth", "scale": None, "kind": "metric", "threads": 2},
             "scale_applied": {"uint16": 0.001},
         }
 
@@ -162,7 +162,7 @@ def test_mot17_mini_with_stand_ins(mot17_mini, tmp_path):
         assert set(s.instances["class"].tolist()) == {1}
         assert s.attrs["dataset"] == "MOT17-mini/train"
         assert s.attrs["teachers"]["segmenter"]["stand_in"] is True
-        assert len(s.attrs["window_scale"]) == 3
+        assert len(s.attrs["window_scale"]) == 2  # per-frame groundplane: windows of 2 side by side
 
 
 def test_mot17_mini_strict_fails_on_seqlength(mot17_mini, tmp_path):
@@ -177,3 +177,20 @@ def test_batch_sizes_stay_out_of_the_config_hash() -> None:
     base = RunConfig(depth="groundplane", segmenter="sam2:model=/models/sam2").config_hash()
     assert RunConfig(depth="groundplane", segmenter="sam2:model=/models/sam2,box_batch=8,batch=4").config_hash() == base
     assert RunConfig(depth="groundplane:horizon=0.5", segmenter="sam2:model=/models/sam2").config_hash() != base
+
+
+def test_per_frame_depth_teachers_run_windows_side_by_side(demo_root, tmp_path):
+    """--depth file and groundplane predict each frame alone: overlapping windows would read
+    the shared frames twice and blend equal maps, so S = B (and the shard says so)."""
+    calls = []
+    teacher = FileDepth()
+    real = teacher.predict
+    teacher.predict = lambda window, features=(): calls.append(list(window.frames)) or real(window, features)
+    seq = Sequence.open(demo_root / "train" / "DEMO-01")
+    segmenter = registry.build_segmenter("box")
+    label_sequence(seq, teacher, segmenter, RunConfig(window=8, stride=2), tmp_path / "a.h5", input_fingerprint="{}")
+    predicted = [f for frames in calls for f in frames]
+    assert sorted(set(predicted)) == list(range(1, seq.num_frames + 1))
+    assert len(predicted) <= seq.num_frames + 8  # the last window may overlap the one before
+    with open_shard(tmp_path / "a.h5") as shard:
+        assert (shard.attrs["window"], shard.attrs["stride"]) == (8, 8)

@@ -103,7 +103,7 @@ def test_direct_construction_applies_the_defaults():
     assert depth.shape == (1, 10, 8) and depth.max() == 80.0
     assert GrabCutSegmenter().config == {"iterations": 3, "margin": 0.25, "max_side": 400, "min_fraction": 0.15}
     assert OccluderSegmenter(tolerance=0.3).config == {"tolerance": 0.3, "core": 0.5}
-    assert FileDepth().config == {"dir": "depth", "scale": None, "kind": "metric"}
+    assert FileDepth().config == {"dir": "depth", "scale": None, "kind": "metric", "threads": 2}
 
 
 def test_direct_construction_and_the_registry_agree():

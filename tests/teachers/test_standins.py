@@ -225,3 +225,25 @@ def test_file_depth_aspect_is_checked_against_the_frames_on_disk_in_trainer_clip
     # and the per-window path is unaffected afterwards
     with pytest.raises(DataError, match="but its image is 8x6"):
         teacher.predict(window(tmp_path, n=1))
+
+
+@pytest.mark.parametrize("threads", [1, 3])
+def test_file_depth_reads_a_window_in_threads_into_one_array(tmp_path, threads):
+    (tmp_path / "depth").mkdir()
+    for i in range(1, 6):
+        cv2.imwrite(str(tmp_path / "depth" / f"{i:06d}.png"), np.full((6, 8), 1000 * i, np.uint16))
+    pred = registry.build_depth(f"file:threads={threads}").predict(window(tmp_path, n=5))
+    assert pred.depth.dtype == np.float32 and pred.depth.flags.c_contiguous
+    assert pred.depth[:, 0, 0].tolist() == pytest.approx([1.0, 2.0, 3.0, 4.0, 5.0])
+
+
+def test_file_depth_error_in_a_reader_thread_names_the_file(tmp_path):
+    (tmp_path / "depth").mkdir()
+    for i in range(1, 5):
+        cv2.imwrite(str(tmp_path / "depth" / f"{i:06d}.png"), np.full((6, 8), 1000, np.uint16))
+    (tmp_path / "depth" / "000003.png").write_bytes(b"not a png")
+    with pytest.raises(DataError, match="000003.png: cannot decode depth PNG"):
+        registry.build_depth("file").predict(window(tmp_path, n=4))
+    cv2.imwrite(str(tmp_path / "depth" / "000003.png"), np.full((3, 4), 1000, np.uint16))  # half the size
+    with pytest.raises(DataError, match=r"depth/000003: depth maps of one sequence differ in size: \(6, 8\)"):
+        registry.build_depth("file").predict(window(tmp_path, n=4))
