@@ -197,7 +197,10 @@ class Stitcher:
                 self._depth[index] = (1 - alpha) * self._depth[index] + alpha * new
         for index, slot in first_slot.items():
             if index not in self._depth:
-                self._depth[index] = (raw[index] * np.float32(scale) + np.float32(shift)).astype(np.float32, copy=False)
+                if scale == 1.0 and shift == 0.0:  # nothing to apply: the prediction itself
+                    self._depth[index] = raw[index].astype(np.float32, copy=False)
+                else:
+                    self._depth[index] = (raw[index] * np.float32(scale) + np.float32(shift)).astype(np.float32, copy=False)
             if index not in self._features:
                 self._features[index] = {name: f.data[slot] for name, f in prediction.features.items()}
         for index in sorted(i for i in self._depth if i < window.finalizes_before):
