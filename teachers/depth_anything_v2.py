@@ -9,6 +9,12 @@ resized keeping the aspect ratio so that both sides are at least ``input_size`` 
 of 14 (cv2 bicubic), ImageNet mean/std. The predicted disparity is resized back to the frame
 size with bilinear ``align_corners=True`` interpolation.
 
+``input_size`` not given: the short side of the ``size`` in the model folder's
+``preprocessor_config.json`` (518 for the published checkpoints: ``{"height": 518, "width":
+518}``; ``{"shortest_edge": N}`` and a bare number are read too), or 518 when the folder has no
+such file or it names no size. Only that number is taken from the file: the resize rule, filter
+and statistics stay the official ones above (``hf-depth`` follows the file in full).
+
 Features are the four outputs of the DPT neck's fusion stage, named after the official
 ``path_1``..``path_4``: ``neck_4`` is the coarsest (stride 14) and ``neck_1`` the finest
 (stride 1.75, the map the depth head reads). Each has ``fusion_hidden_size`` channels.
@@ -16,6 +22,8 @@ Features are the four outputs of the DPT neck's fusion stage, named after the of
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any, ClassVar, Mapping, Sequence
 
 import numpy as np
@@ -24,6 +32,37 @@ from labelgen.errors import ConfigError
 from teachers.base import DepthKind, DepthPrediction, DepthTeacher, FeatureMap, Option, WindowInput, sha256_dir
 from teachers.hf import load_pretrained, resolve_model_dir
 from teachers.imaging import PATCH, network_size, normalised_input
+
+
+DEFAULT_INPUT_SIZE = 518  # the official input size, used when the model folder names none
+
+
+def processor_input_size(model_dir: Path) -> int | None:
+    """The short side of the ``size`` in ``model_dir``'s ``preprocessor_config.json``, or None when
+    the folder has no such file or the file names no size. A file that cannot be read, or a size
+    that is not a whole number >= 14, is a ConfigError."""
+    path = Path(model_dir) / "preprocessor_config.json"
+    if not path.is_file():
+        return None
+    try:
+        config = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ConfigError(f"teacher '{DepthAnythingV2Teacher.name}': cannot read {path}: {exc}") from None
+    raw = config.get("size") if isinstance(config, dict) else None
+    if isinstance(raw, dict):
+        sides = [raw[k] for k in ("height", "width") if raw.get(k) is not None]
+        if not sides and raw.get("shortest_edge") is not None:
+            sides = [raw["shortest_edge"]]
+    else:
+        sides = [] if raw is None else [raw]
+    if not sides:
+        return None
+    if any(isinstance(v, bool) or not isinstance(v, int) for v in sides) or min(sides) < PATCH:
+        raise ConfigError(
+            f"teacher '{DepthAnythingV2Teacher.name}': {path}: size={raw!r} must give a whole-number short side "
+            f">= {PATCH}; pass input_size=... explicitly"
+        )
+    return int(min(sides))
 
 
 def preprocess(images: np.ndarray, input_size: int) -> np.ndarray:
@@ -42,7 +81,10 @@ class DepthAnythingV2Teacher(DepthTeacher):
             str, "depth-anything/Depth-Anything-V2-Small-hf", "local model dir or cached hub id",
             check=bool, check_text="a non-empty path or hub id",
         ),
-        "input_size": Option(int, 518, "lower bound on the network input's short side (pixels)", min=PATCH),
+        "input_size": Option(
+            int, None, "lower bound on the network input's short side (pixels); "
+            f"default: the preprocessor config's size, else {DEFAULT_INPUT_SIZE}", min=PATCH,
+        ),
         "batch": Option(int, 8, "frames per forward pass", min=1, affects_labels=False),
     }
     # Network-input pixels per cell of each fusion output (patch 14; reassemble x4, x2, x1, x0.5).
@@ -58,9 +100,12 @@ class DepthAnythingV2Teacher(DepthTeacher):
         import torch
         from transformers import AutoModelForDepthEstimation
 
-        self.input_size = int(self.config["input_size"])
         self.batch = int(self.config["batch"])
         self.model_dir = resolve_model_dir(str(self.config["model"]), self.name)
+        if self.config["input_size"] is None:
+            # recorded in the provenance as used (the folder's hash covers the file it came from)
+            self.config["input_size"] = processor_input_size(self.model_dir) or DEFAULT_INPUT_SIZE
+        self.input_size = int(self.config["input_size"])
         self.model = load_pretrained(AutoModelForDepthEstimation, self.model_dir, self.name)
         self.model.to(device).eval()
         self._torch = torch

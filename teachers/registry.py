@@ -44,6 +44,7 @@ register(DEPTH, "file", "teachers.depth_file:FileDepth")
 register(DEPTH, "groundplane", "teachers.groundplane:GroundPlaneDepth")
 register(DEPTH, "vda", "teachers.vda.adapter:VideoDepthAnythingTeacher")
 register(DEPTH, "depth-anything-v2", "teachers.depth_anything_v2:DepthAnythingV2Teacher")
+register(DEPTH, "hf-depth", "teachers.hf_depth:HfDepthTeacher")
 # Segmenters
 register(SEGMENTER, "box", "teachers.seg_simple:BoxSegmenter")
 register(SEGMENTER, "ellipse", "teachers.seg_simple:EllipseSegmenter")

@@ -20,7 +20,7 @@ def test_parse_spec():
 def test_resolve_types_and_defaults():
     cls, options = registry.resolve(registry.DEPTH, "file:scale=1,kind=pseudo")
     assert cls.name == "file"
-    assert options == {"dir": "depth", "scale": 1.0, "kind": "pseudo"}
+    assert options == {"dir": "depth", "scale": 1.0, "kind": "pseudo", "threads": 2}
     assert registry.resolve(registry.DEPTH, "file")[1]["scale"] is None  # by file type
     cls, options = registry.resolve(registry.DEPTH, "vda:checkpoint=~/w.pth,metric=true")
     assert options["checkpoint"] == Path("~/w.pth").expanduser() and options["metric"] is True
@@ -31,7 +31,7 @@ def test_resolve_types_and_defaults():
 @pytest.mark.parametrize(
     "role, spec, message",
     [
-        (registry.DEPTH, "nosuch", "unknown depth teacher 'nosuch'; known: depth-anything-v2, file, groundplane, vda"),
+        (registry.DEPTH, "nosuch", "unknown depth teacher 'nosuch'; known: depth-anything-v2, file, groundplane, hf-depth, vda"),
         (registry.SEGMENTER, "file:dirr=x", "teacher 'file': unknown option\\(s\\) dirr; known: dir"),
         (registry.DEPTH, "file:scale=big", "teacher 'file': option scale='big' must be a number"),
         (registry.DEPTH, "file:kind=inches", "option kind='inches' must be one of metric, relative_disparity, pseudo"),
@@ -93,7 +93,7 @@ def test_stand_ins_on_real_data_warn(tmp_path):
     assert message == (
         "stand-in teacher(s) depth 'groundplane' and segmenter 'occluder': these labels are CPU approximations, "
         "not the paper's teachers' labels (fine to test a pipeline, not to train on); real teachers: "
-        "--depth depth-anything-v2, vda, --segmenter edgetam, sam2"
+        "--depth depth-anything-v2, hf-depth, vda, --segmenter edgetam, sam2"
     )
     # one stand-in is enough; classes work as well as instances (the check can run before loading)
     sam2_cls, _ = registry.resolve(registry.SEGMENTER, "sam2")
