@@ -19,7 +19,7 @@ import h5py
 import torch
 
 from labelgen.pipeline import RunConfig, run_dataset
-from teachers.vda.model import VideoDepthAnything
+from teachers.depth.vda.model import VideoDepthAnything
 
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "MOT17-mini"
 

@@ -42,8 +42,8 @@ from labelgen.shard.reader import open_shard  # noqa: E402
 from labelgen.shard.writer import FEATURE_DTYPES, ShardWriter  # noqa: E402
 from teachers.base import DepthKind, WindowInput  # noqa: E402
 from teachers.registry import build_depth  # noqa: E402
-from teachers.vda.model import VideoDepthAnything  # noqa: E402
-from teachers.vda.preprocess import effective_input_size, network_size  # noqa: E402
+from teachers.depth.vda.model import VideoDepthAnything  # noqa: E402
+from teachers.depth.vda.preprocess import effective_input_size, network_size  # noqa: E402
 
 MOT17 = REPO / "tests" / "data" / "MOT17-mini" / "train" / "MOT17-02-FRCNN" / "img1"
 PARITY = REPO / "tests" / "data" / "parity" / "deptr" / "expected.npz"

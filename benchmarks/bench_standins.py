@@ -42,7 +42,7 @@ from labelgen.mot import images  # noqa: E402
 from labelgen.mot.images import load_rgb  # noqa: E402
 from labelgen.pipeline import RunConfig, run_dataset  # noqa: E402
 from labelgen.synthetic import make_demo_sequence  # noqa: E402
-from teachers.depth_file import FileDepth  # noqa: E402
+from teachers.depth.file import FileDepth  # noqa: E402
 
 SEGMENTERS = ("box", "ellipse", "file", "occluder", "grabcut")
 SLOW = ("grabcut",)  # minutes per run at 1080p: measured once

@@ -159,7 +159,7 @@ def vda_checkpoint(tmp: Path) -> Path:
     """VDA ViT-S with random weights, saved as a .pth state dict."""
     import torch
 
-    from teachers.vda.model import VideoDepthAnything
+    from teachers.depth.vda.model import VideoDepthAnything
 
     torch.manual_seed(0)
     path = tmp / "video_depth_anything_vits.pth"
@@ -244,9 +244,9 @@ def pipeline_rows(sizes: Sizes, device: str, tmp: Path, smoke: bool, repeats: in
     from labelgen.pipeline import RunConfig, label_sequence
     from labelgen.windows import plan_windows
     from teachers.base import MaskSet, WindowInput
-    from teachers.sam2 import Sam2Segmenter
-    from teachers.vda.adapter import VideoDepthAnythingTeacher
-    from teachers.vda.preprocess import effective_input_size, network_size, prepare_frames, prepare_frames_on_device
+    from teachers.segment.sam2 import Sam2Segmenter
+    from teachers.depth.vda.adapter import VideoDepthAnythingTeacher
+    from teachers.depth.vda.preprocess import effective_input_size, network_size, prepare_frames, prepare_frames_on_device
 
     gpu = Gpu(device)
     ok = True
@@ -423,7 +423,7 @@ def _median_seconds(run: Callable[[], Any], repeats: int) -> float:
 def vda_case(size: str, sizes: Sizes, device: str) -> tuple[str, Callable[[], int]]:
     import torch
 
-    from teachers.vda import VideoDepthAnything
+    from teachers.depth.vda import VideoDepthAnything
 
     model = VideoDepthAnything.from_config(size).to(device).eval()
     clip = torch.randn(1, sizes.vda_frames, 3, *sizes.vda_hw, device=device)
@@ -457,7 +457,7 @@ def depth_anything_case(
     from transformers import DepthAnythingForDepthEstimation
 
     from teachers.base import WindowInput
-    from teachers.depth_anything_v2 import DepthAnythingV2Teacher
+    from teachers.depth.depth_anything_v2 import DepthAnythingV2Teacher
     from teachers.imaging import network_size
 
     directory = saved(DepthAnythingForDepthEstimation, depth_anything_config(large, smoke), tmp / f"da2-{large}")
@@ -478,8 +478,8 @@ def depth_anything_case(
 def edgetam_case(sizes: Sizes, device: str, tmp: Path, smoke: bool) -> tuple[str, Callable[[], int]]:
     from transformers import EdgeTamModel
 
-    from teachers.repvit import edgetam_config
-    from teachers.sam2 import EdgeTamSegmenter
+    from teachers.segment.repvit import edgetam_config
+    from teachers.segment.sam2 import EdgeTamSegmenter
 
     if smoke:
         import hf_tiny

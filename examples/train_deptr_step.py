@@ -30,7 +30,7 @@ from labelgen.alignment import depth_target_loss
 from labelgen.integrations.deptr import DeptrBatch, DeptrClipDataset, alignment_loss_from_ready, collate
 from labelgen.pipeline import RunConfig, run_dataset
 from labelgen.synthetic import make_demo_sequence
-from teachers.vda.model import VideoDepthAnything
+from teachers.depth.vda.model import VideoDepthAnything
 
 DETECTOR_CHANNELS = 256  # D-FINE's decoder memory maps, strides 8 / 16 / 32
 

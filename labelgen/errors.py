@@ -1,30 +1,15 @@
-"""Errors that reach the user: each names the file (and line) at fault."""
+"""Errors that reach the user: each names the file (and line) at fault.
+
+``LabelgenError``, ``DataError`` and ``ConfigError`` are :mod:`teachers.errors`'s (teachers raise
+them too); the pipeline's own build on them."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
-
-class LabelgenError(Exception):
-    """Base class: an error with a message meant for the user, no traceback needed."""
-
-
-class DataError(LabelgenError):
-    """Bad input data, located by file and optionally line number (1-based)."""
-
-    def __init__(self, message: str, path: str | Path | None = None, line: int | None = None):
-        self.path = Path(path) if path is not None else None
-        self.line = line
-        self.reason = message
-        where = ""
-        if self.path is not None:
-            where = f"{self.path}:{line}: " if line is not None else f"{self.path}: "
-        super().__init__(where + message)
-
-
-class ConfigError(LabelgenError):
-    """A bad option, teacher spec or command-line combination."""
+from teachers.errors import ConfigError, DataError, LabelgenError
 
 
 class ShardError(LabelgenError):
     """A shard that does not follow the schema."""
+
+
+__all__ = ["LabelgenError", "DataError", "ConfigError", "ShardError"]

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from labelgen.checks import check_array
+from teachers.checks import check_array
 from teachers.base import DepthKind, MaskSet
 
 HIST_BINS = 10

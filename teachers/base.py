@@ -18,7 +18,8 @@ from typing import Any, Callable, ClassVar, Mapping, Sequence
 
 import numpy as np
 
-from labelgen.checks import check_array
+from teachers.checks import check_array
+from teachers.errors import ConfigError
 
 
 class DepthKind(str, Enum):
@@ -96,7 +97,6 @@ class Option:
         return " and ".join(parts)
 
     def _refuse(self, key: str, shown: str, owner: str, must: str) -> Exception:
-        from labelgen.errors import ConfigError
 
         return ConfigError(f"teacher '{owner}': option {key}={shown} must be {must}")
 
@@ -398,7 +398,6 @@ class Teacher:
         ``require=False`` skips the check that required options are set (the registry resolves
         specs at config time, before a teacher is built, e.g. to hash the run configuration).
         """
-        from labelgen.errors import ConfigError
 
         owner = cls.name or cls.__name__
         unknown = sorted(set(given) - set(cls.options))
@@ -478,8 +477,7 @@ class DepthTeacher(Teacher):
         offered = self.available_features()
         unknown = [name for name in names if name not in offered]
         if unknown:
-            from labelgen.errors import ConfigError
-
+    
             raise ConfigError(
                 f"depth teacher '{self.name}' offers no feature {', '.join(unknown)}; "
                 f"it offers: {', '.join(offered) or 'none'}"
@@ -499,7 +497,6 @@ class DepthTeacher(Teacher):
         frame depends on that frame alone (``frames_are_independent``, the stand-ins) runs
         :meth:`predict` on the clip's frames (as uint8) and resizes each map bilinearly to (H, W).
         """
-        from labelgen.errors import ConfigError
 
         if not self.frames_are_independent:
             raise ConfigError(

@@ -7,7 +7,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from labelgen.errors import ConfigError
+from teachers.errors import ConfigError
 
 _HUB_ID = re.compile(r"^[A-Za-z0-9][\w.-]*/[\w.-]+$")
 _FALSE = ("0", "false", "no", "off")

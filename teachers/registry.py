@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
-from labelgen.errors import ConfigError
+from teachers.errors import ConfigError
 from teachers.base import DepthTeacher, Segmenter, Teacher
 
 DEPTH = "depth"
@@ -40,19 +40,19 @@ def register(role: str, name: str, target: str) -> None:
 
 
 # Depth teachers
-register(DEPTH, "file", "teachers.depth_file:FileDepth")
-register(DEPTH, "groundplane", "teachers.groundplane:GroundPlaneDepth")
-register(DEPTH, "vda", "teachers.vda.adapter:VideoDepthAnythingTeacher")
-register(DEPTH, "depth-anything-v2", "teachers.depth_anything_v2:DepthAnythingV2Teacher")
-register(DEPTH, "hf-depth", "teachers.hf_depth:HfDepthTeacher")
+register(DEPTH, "file", "teachers.depth.file:FileDepth")
+register(DEPTH, "groundplane", "teachers.depth.groundplane:GroundPlaneDepth")
+register(DEPTH, "vda", "teachers.depth.vda.adapter:VideoDepthAnythingTeacher")
+register(DEPTH, "depth-anything-v2", "teachers.depth.depth_anything_v2:DepthAnythingV2Teacher")
+register(DEPTH, "hf-depth", "teachers.depth.hf_depth:HfDepthTeacher")
 # Segmenters
-register(SEGMENTER, "box", "teachers.seg_simple:BoxSegmenter")
-register(SEGMENTER, "ellipse", "teachers.seg_simple:EllipseSegmenter")
-register(SEGMENTER, "grabcut", "teachers.grabcut:GrabCutSegmenter")
-register(SEGMENTER, "occluder", "teachers.occluder:OccluderSegmenter")
-register(SEGMENTER, "file", "teachers.seg_file:FileSegmenter")
-register(SEGMENTER, "sam2", "teachers.sam2:Sam2Segmenter")
-register(SEGMENTER, "edgetam", "teachers.sam2:EdgeTamSegmenter")
+register(SEGMENTER, "box", "teachers.segment.simple:BoxSegmenter")
+register(SEGMENTER, "ellipse", "teachers.segment.simple:EllipseSegmenter")
+register(SEGMENTER, "grabcut", "teachers.segment.grabcut:GrabCutSegmenter")
+register(SEGMENTER, "occluder", "teachers.segment.occluder:OccluderSegmenter")
+register(SEGMENTER, "file", "teachers.segment.file:FileSegmenter")
+register(SEGMENTER, "sam2", "teachers.segment.sam2:Sam2Segmenter")
+register(SEGMENTER, "edgetam", "teachers.segment.sam2:EdgeTamSegmenter")
 
 
 def entries(role: str | None = None) -> list[Entry]:

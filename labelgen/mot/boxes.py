@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from labelgen.checks import check_array
+from teachers.checks import check_array
 from labelgen.errors import ConfigError
 
 # MOT17/MOT20 gt classes (column 8).

@@ -25,8 +25,8 @@ from teachers import registry
 from teachers.base import (
     DepthKind, DepthPrediction, DepthTeacher, FeatureMap, SegmentRequest, WindowInput,
 )
-from teachers.depth_file import FileDepth
-from teachers.seg_simple import EllipseSegmenter
+from teachers.depth.file import FileDepth
+from teachers.segment.simple import EllipseSegmenter
 
 
 # -- teachers for the tests ----------------------------------------------------------------------

@@ -31,7 +31,7 @@ from labelgen.shard.validate import validate_shard
 from labelgen.synthetic import make_demo_sequence
 from teachers import registry
 from teachers.base import Option
-from teachers.depth_file import FileDepth
+from teachers.depth.file import FileDepth
 
 CONFIG = RunConfig(depth="file", segmenter="box", window=4, stride=2)
 REPO = Path(__file__).resolve().parents[2]

@@ -13,7 +13,7 @@ from labelgen.shard.validate import validate_shard
 from labelgen.synthetic import truth_labels
 from teachers import registry
 from teachers.base import DepthPrediction, FeatureMap, MaskSet, Segmenter
-from teachers.depth_file import FileDepth
+from teachers.depth.file import FileDepth
 
 
 def test_exact_depth_and_exact_masks_reproduce_the_truth(demo_root, tmp_path):

@@ -77,10 +77,10 @@ def sam2_config() -> Any:
 
 
 def edgetam_config() -> Any:
-    """A tiny EdgeTAM config whose vision backbone is teachers.sam2's RepViT at tiny widths."""
+    """A tiny EdgeTAM config whose vision backbone is teachers.segment.sam2's RepViT at tiny widths."""
     from transformers import EdgeTamConfig, EdgeTamVisionConfig
 
-    from teachers.repvit import repvit_types
+    from teachers.segment.repvit import repvit_types
 
     repvit_config, _ = repvit_types()
     vision = EdgeTamVisionConfig(

@@ -15,10 +15,10 @@ import pytest
 from labelgen.errors import ConfigError
 from teachers import registry
 from teachers.base import Option, Teacher, WindowInput
-from teachers.depth_file import FileDepth
-from teachers.grabcut import GrabCutSegmenter
-from teachers.groundplane import GroundPlaneDepth
-from teachers.occluder import OccluderSegmenter
+from teachers.depth.file import FileDepth
+from teachers.segment.grabcut import GrabCutSegmenter
+from teachers.depth.groundplane import GroundPlaneDepth
+from teachers.segment.occluder import OccluderSegmenter
 
 # (role, spec, the whole message). The first seven are the values issue 9 found accepted (or
 # crashing mid-run); the rest cover every other bounded option of the stand-ins.
@@ -157,7 +157,7 @@ def test_path_options_are_expanded_and_none_means_not_set():
 
 
 def test_a_required_option_is_checked_at_construction_not_at_resolve():
-    from teachers.vda.adapter import VideoDepthAnythingTeacher
+    from teachers.depth.vda.adapter import VideoDepthAnythingTeacher
 
     assert registry.resolve(registry.DEPTH, "vda")[1]["checkpoint"] is None
     with pytest.raises(ConfigError) as info:

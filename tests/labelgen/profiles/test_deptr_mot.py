@@ -18,8 +18,8 @@ from labelgen.pipeline import RunConfig, run_dataset
 from labelgen.profiles.deptr_mot import resolve_input, trainer_boxes
 from labelgen.shard.validate import validate_shard
 from teachers.base import SegmentRequest
-from teachers.grabcut import GrabCutSegmenter
-from teachers.seg_simple import BoxSegmenter
+from teachers.segment.grabcut import GrabCutSegmenter
+from teachers.segment.simple import BoxSegmenter
 
 
 def test_clips_follow_the_authors_sampling() -> None:
@@ -110,7 +110,7 @@ def test_depth_reading_segmenter_is_refused(demo_root: Path, tmp_path: Path) -> 
 
 
 def test_real_teacher_without_trainer_path_is_refused(demo_root: Path, tmp_path: Path, monkeypatch) -> None:
-    from teachers.groundplane import GroundPlaneDepth
+    from teachers.depth.groundplane import GroundPlaneDepth
 
     monkeypatch.setattr(GroundPlaneDepth, "frames_are_independent", False)
     config = RunConfig(depth="groundplane", segmenter="file", profile="deptr-mot", trainer_inputs=("native",))

@@ -20,7 +20,7 @@ from labelgen.alignment import loss_ready_for_input
 from labelgen.profiles.deptr_mot import trainer_boxes, trainer_frames
 from labelgen.shard.validate import validate_shard
 from teachers.base import TrainerClip
-from teachers.vda.preprocess import trainer_network_input
+from teachers.depth.vda.preprocess import trainer_network_input
 
 BOUND = 1e-4
 CLIPS = (1, 2)
@@ -41,7 +41,7 @@ def frames() -> dict[int, np.ndarray]:
 
 @pytest.fixture(scope="module")
 def vda(vda_checkpoint: Path):
-    from teachers.vda.adapter import VideoDepthAnythingTeacher
+    from teachers.depth.vda.adapter import VideoDepthAnythingTeacher
 
     return VideoDepthAnythingTeacher(checkpoint=vda_checkpoint)
 

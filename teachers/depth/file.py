@@ -9,7 +9,7 @@ from typing import Any, Sequence
 import cv2
 import numpy as np
 
-from labelgen.errors import DataError, ConfigError
+from teachers.errors import DataError, ConfigError
 from teachers.base import DepthKind, DepthPrediction, DepthTeacher, Option, TrainerClip, WindowInput
 
 # The multiplier a map's data type implies when ``scale`` is not given: 16-bit integer maps
@@ -81,7 +81,6 @@ class FileDepth(DepthTeacher):
         self._applied: dict[str, float] = {}  # data type -> multiplier, for the current sequence
         # (h, w) the maps' aspect is checked against: None = the window's frames; () = no check
         self._frame_size: tuple[int, ...] | None = None
-        self._readers: ThreadPoolExecutor | None = None  # made on first use
 
     def start_sequence(self) -> None:
         self._applied = {}
@@ -179,10 +178,10 @@ class FileDepth(DepthTeacher):
         # another size (resized later, with the others) comes back as its own array.
         out = np.empty((len(paths), *window.images.shape[1:3]), np.float32)
         # PNG decoding releases the GIL: the maps of a window are read side by side.
-        maps = [
-            future.result()  # the first error is raised here
-            for future in [self._pool().submit(self._read, window.sequence_dir, p, size, out[i]) for i, p in enumerate(paths)]
-        ]
+        # (a pool per window: starting threads costs microseconds, and none outlives the call)
+        with ThreadPoolExecutor(min(self.config["threads"], len(paths)), thread_name_prefix="depth-file") as pool:
+            futures = [pool.submit(self._read, window.sequence_dir, p, size, out[i]) for i, p in enumerate(paths)]
+            maps = [future.result() for future in futures]  # the first error is raised here
         shapes = [m.shape for m in maps]
         if any(shape != shapes[0] for shape in shapes):
             odd = next(i for i, shape in enumerate(shapes) if shape != shapes[0])
@@ -193,8 +192,3 @@ class FileDepth(DepthTeacher):
         if maps[0].shape != out.shape[1:]:
             out = np.stack(maps)
         return DepthPrediction(out, self.kind)
-
-    def _pool(self) -> ThreadPoolExecutor:
-        if self._readers is None:
-            self._readers = ThreadPoolExecutor(self.config["threads"], thread_name_prefix="depth-file")
-        return self._readers

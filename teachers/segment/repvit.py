@@ -12,7 +12,7 @@ from __future__ import annotations
 import functools
 from typing import Any
 
-from labelgen.errors import ConfigError
+from teachers.errors import ConfigError
 
 REPVIT_MODEL_TYPE = "labelgen_repvit"
 REPVIT_M1 = {"embed_dim": [48, 96, 192, 384], "depth": [2, 2, 14, 2]}

@@ -13,7 +13,7 @@ __all__ = ["VideoDepthAnything"]
 
 def __getattr__(name: str) -> Any:
     if name == "VideoDepthAnything":
-        from teachers.vda.model import VideoDepthAnything
+        from teachers.depth.vda.model import VideoDepthAnything
 
         return VideoDepthAnything
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -11,10 +11,10 @@ import pytest
 
 from labelgen.errors import DataError
 from teachers import registry
-from teachers import seg_file
+from teachers.segment import file as seg_file
 from teachers.base import SegmentRequest
-from teachers.rle import RleError, decode_rle, encode_rle, string_to_counts
-from teachers.seg_file import FileSegmenter, mots_line
+from teachers.segment.rle import RleError, decode_rle, encode_rle, string_to_counts
+from teachers.segment.file import FileSegmenter, mots_line
 
 W, H = 480, 270  # the parity test's frame size
 

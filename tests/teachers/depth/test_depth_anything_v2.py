@@ -16,7 +16,7 @@ import hf_tiny  # noqa: E402  (tests/teachers is on sys.path under pytest's defa
 
 from labelgen.errors import ConfigError  # noqa: E402
 from teachers.base import DepthKind, WindowInput, sha256_dir  # noqa: E402
-from teachers.depth_anything_v2 import DepthAnythingV2Teacher, preprocess  # noqa: E402
+from teachers.depth.depth_anything_v2 import DepthAnythingV2Teacher, preprocess  # noqa: E402
 from teachers.imaging import IMAGENET_MEAN, IMAGENET_STD, network_size  # noqa: E402
 from teachers.registry import build_depth  # noqa: E402
 
@@ -196,5 +196,5 @@ def test_weights_that_do_not_fit_are_an_error(model_dir: Path, tmp_path: Path) -
 
 
 def test_importing_the_module_imports_neither_torch_nor_transformers() -> None:
-    code = "import sys, labelgen, teachers.depth_anything_v2\nassert not {'torch', 'transformers'} & set(sys.modules)"
-    subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[2], check=True)
+    code = "import sys, labelgen, teachers.depth.depth_anything_v2\nassert not {'torch', 'transformers'} & set(sys.modules)"
+    subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[3], check=True)

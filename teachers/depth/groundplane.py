@@ -6,7 +6,7 @@ from typing import Sequence
 
 import numpy as np
 
-from labelgen.errors import ConfigError
+from teachers.errors import ConfigError
 from teachers.base import DepthKind, DepthPrediction, DepthTeacher, Option, WindowInput
 
 

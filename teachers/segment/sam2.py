@@ -17,7 +17,7 @@ Preprocessing mirrors the SAM 2 transforms: RGB in [0, 1], resized (bilinear, an
 the model's square input (1024 for the released models), ImageNet mean/std; boxes (x0, y0, x0 + w, y0 + h) are rescaled
 to that square.
 
-EdgeTAM's RepViT-M1 encoder is built without timm: see :mod:`teachers.repvit`.
+EdgeTAM's RepViT-M1 encoder is built without timm: see :mod:`teachers.segment.repvit`.
 """
 
 from __future__ import annotations
@@ -28,11 +28,11 @@ from typing import Any, ClassVar, Mapping, Sequence
 
 import numpy as np
 
-from labelgen.errors import ConfigError
+from teachers.errors import ConfigError
 from teachers.base import MaskSet, Option, Segmenter, SegmentRequest, sha256_dir
 from teachers.hf import load_pretrained, resolve_model_dir
 from teachers.imaging import IMAGENET_MEAN, IMAGENET_STD
-from teachers.repvit import edgetam_config_dict, repvit_types
+from teachers.segment.repvit import edgetam_config_dict, repvit_types
 
 def prompt_boxes(boxes: np.ndarray, height: int, width: int, input_size: int) -> np.ndarray:
     """(N, 4) x, y, w, h image pixels -> (N, 4) float32 x0, y0, x1, y1 in the square network input."""

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 
 from teachers.base import MaskSet, Option, SegmentRequest, Segmenter, place
-from teachers.seg_simple import ellipse_mask
+from teachers.segment.simple import ellipse_mask
 
 # The smallest crop cap accepted: a smaller one leaves GrabCut a handful of pixels per box, no
 # colour model to speak of. (A thin box whose crop would shrink to nothing gets the ellipse, flagged.)

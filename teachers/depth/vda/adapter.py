@@ -6,7 +6,7 @@ Two modes decide how a sequence is covered:
   B <= 32) is one independent forward of the network. For the relative models the engine then
   aligns windows by a least-squares scale and shift over their overlapping frames and blends
   them; the metric models are not rescaled.
-* ``mode=official``: the official long-video algorithm (:mod:`teachers.vda.long_video`). The adapter
+* ``mode=official``: the official long-video algorithm (:mod:`teachers.depth.vda.long_video`). The adapter
   sets ``aligns_windows = True`` and ``required_window = (32, 22)``; the engine calls
   :meth:`start_sequence` once per sequence and passes windows of exactly 32 frames starting at
   0, 22, 44, ... (the last one padded by repeating the last frame). The adapter substitutes
@@ -21,11 +21,11 @@ back to the host once per window, at the end (pinned memory, non-blocking, one s
 CUDA: :mod:`teachers.transfer`). :meth:`VideoDepthAnythingTeacher.predict_on_device` returns them
 as device tensors instead. ``preprocess=device`` (the default on CUDA) uploads the uint8 frames
 and resizes and normalises them there, with a bicubic that matches the official cv2 one to float32
-rounding (:mod:`teachers.vda.preprocess`). Feature maps ``layer_1`` .. ``layer_4`` are the DPT
+rounding (:mod:`teachers.depth.vda.preprocess`). Feature maps ``layer_1`` .. ``layer_4`` are the DPT
 reassemble maps (before the temporal modules), at strides 3.5, 7, 14, 28 network-input pixels,
 float16 on CUDA and float32 on CPU; in official mode the slots whose input is a keyframe get
 the features of their own frames. Preprocessing follows the official video inference (see
-:mod:`teachers.vda.preprocess`), including the smaller input size for frames wider than 16:9.
+:mod:`teachers.depth.vda.preprocess`), including the smaller input size for frames wider than 16:9.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Mapping, Sequence
 
 import numpy as np
 
-from labelgen.errors import ConfigError
+from teachers.errors import ConfigError
 from teachers.base import (
     DepthKind,
     DepthPrediction,
@@ -53,7 +53,7 @@ from teachers.base import (
 if TYPE_CHECKING:
     import torch
 
-    from teachers.vda.model import VideoDepthAnything
+    from teachers.depth.vda.model import VideoDepthAnything
 
 _SIZES = ("vits", "vitb", "vitl")
 _EMBED_DIM_TO_SIZE = {384: "vits", 768: "vitb", 1024: "vitl"}
@@ -102,7 +102,7 @@ class VideoDepthAnythingTeacher(DepthTeacher):
 
         import torch
 
-        from teachers.vda.long_video import LongVideoAligner
+        from teachers.depth.vda.long_video import LongVideoAligner
 
         self._torch_device = torch.device(device)
         choice = config["preprocess"]
@@ -141,7 +141,7 @@ class VideoDepthAnythingTeacher(DepthTeacher):
         """:meth:`predict` without the copy back: depth (T, H, W) float32 and the requested feature
         maps (T, C, h, w; float16 on CUDA, float32 on CPU) as tensors on the teacher's device.
 
-        In ``mode=official`` the cross-window alignment runs on the host (:mod:`teachers.vda.long_video`),
+        In ``mode=official`` the cross-window alignment runs on the host (:mod:`teachers.depth.vda.long_video`),
         so there the depth makes a round trip; in ``mode=engine`` nothing leaves the device.
         """
         from teachers.transfer import to_device, to_host
@@ -159,8 +159,8 @@ class VideoDepthAnythingTeacher(DepthTeacher):
         import torch
 
         from teachers.transfer import to_device
-        from teachers.vda.long_video import inference_autocast, run_window
-        from teachers.vda.preprocess import (
+        from teachers.depth.vda.long_video import inference_autocast, run_window
+        from teachers.depth.vda.preprocess import (
             effective_input_size,
             network_size,
             prepare_frames,
@@ -196,13 +196,13 @@ class VideoDepthAnythingTeacher(DepthTeacher):
         """Depth (T, H, W) at the trainer's input size, as DepTR-MOT computes it online.
 
         One forward over the whole clip of trainer input frames (T, 3, H, W) in [0, 1]
-        (:func:`teachers.vda.preprocess.trainer_network_input`), the head's output resized back
+        (:func:`teachers.depth.vda.preprocess.trainer_network_input`), the head's output resized back
         to (H, W) bilinearly (align_corners=True) and clamped at 0; features are the per-frame
         reassemble maps at the network input's patch grid (strides as in ``feature_strides``).
         """
         from teachers.transfer import to_device, to_host
-        from teachers.vda.long_video import run_window
-        from teachers.vda.preprocess import trainer_network_input
+        from teachers.depth.vda.long_video import run_window
+        from teachers.depth.vda.preprocess import trainer_network_input
 
         self.check_features(features)
         frames, _, height, width = clip.images.shape
@@ -309,7 +309,7 @@ def _load_model(path: Path, size: str, device: "torch.device") -> "VideoDepthAny
     """Build the ``size`` network and load the checkpoint at ``path`` into it, checking every key and shape."""
     import torch
 
-    from teachers.vda.model import VideoDepthAnything
+    from teachers.depth.vda.model import VideoDepthAnything
 
     state = load_state_dict(path, "vda")
     with torch.device("meta"):

@@ -21,7 +21,7 @@ mask belongs to the gt box whose **track id** it names; a box whose track id has
         frame object_id class_id img_height img_width rle
 
     ``rle`` is the COCO compressed RLE counts string of the object's (img_height, img_width) mask
-    (see :mod:`teachers.rle`). ``object_id`` is ``class_id * 1000 + instance``; ``mots_ids`` says
+    (see :mod:`teachers.segment.rle`). ``object_id`` is ``class_id * 1000 + instance``; ``mots_ids`` says
     which gt track id an object matches: ``full`` (default) the whole ``object_id``, ``instance``
     ``object_id % 1000``. The frame of an image is the number in its name (``000001.jpg`` is frame
     1, KITTI MOTS ``000000.png`` frame 0), which is how MOTS files number frames. The file is
@@ -53,9 +53,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from labelgen.errors import DataError
+from teachers.errors import DataError
 from teachers.base import MaskSet, Option, SegmentRequest, Segmenter
-from teachers.rle import RleError, decode_rle, encode_rle
+from teachers.segment.rle import RleError, decode_rle, encode_rle
 
 FORMATS = ("auto", "png", "npz", "mots")
 _MOTS_CACHE_SIZE = 4  # parsed MOTS files kept (one per sequence; a run goes sequence by sequence)

@@ -19,8 +19,8 @@ from labelgen.errors import ConfigError  # noqa: E402
 from teachers.base import SegmentRequest, sha256_dir  # noqa: E402
 from teachers.registry import build_segmenter  # noqa: E402
 from teachers.imaging import IMAGENET_MEAN, IMAGENET_STD  # noqa: E402
-from teachers.repvit import REPVIT_M1, REPVIT_MODEL_TYPE, edgetam_config, repvit_types  # noqa: E402
-from teachers.sam2 import EdgeTamSegmenter, Sam2Segmenter, preprocess, prompt_boxes, upsample_crop  # noqa: E402
+from teachers.segment.repvit import REPVIT_M1, REPVIT_MODEL_TYPE, edgetam_config, repvit_types  # noqa: E402
+from teachers.segment.sam2 import EdgeTamSegmenter, Sam2Segmenter, preprocess, prompt_boxes, upsample_crop  # noqa: E402
 
 S = hf_tiny.SAM_INPUT
 CLASSES = {"sam2": Sam2Segmenter, "edgetam": EdgeTamSegmenter}
@@ -260,8 +260,8 @@ def test_bad_model_or_options_are_clear_errors(tmp_path: Path, model_dirs: dict[
 
 
 def test_importing_the_module_imports_neither_torch_nor_transformers() -> None:
-    code = "import sys, labelgen, teachers.sam2\nassert not {'torch', 'transformers'} & set(sys.modules)"
-    subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[2], check=True)
+    code = "import sys, labelgen, teachers.segment.sam2\nassert not {'torch', 'transformers'} & set(sys.modules)"
+    subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[3], check=True)
 
 
 # --- segment_many: the image encoder batched over frames ---

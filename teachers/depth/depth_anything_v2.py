@@ -28,7 +28,7 @@ from typing import Any, ClassVar, Mapping, Sequence
 
 import numpy as np
 
-from labelgen.errors import ConfigError
+from teachers.errors import ConfigError
 from teachers.base import DepthKind, DepthPrediction, DepthTeacher, FeatureMap, Option, WindowInput, sha256_dir
 from teachers.hf import load_pretrained, resolve_model_dir
 from teachers.imaging import PATCH, network_size, normalised_input

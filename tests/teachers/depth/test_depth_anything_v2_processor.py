@@ -17,7 +17,7 @@ import hf_tiny  # noqa: E402  (tests/teachers is on sys.path under pytest's defa
 
 from labelgen.errors import ConfigError  # noqa: E402
 from teachers.base import WindowInput  # noqa: E402
-from teachers.depth_anything_v2 import DEFAULT_INPUT_SIZE, DepthAnythingV2Teacher, processor_input_size  # noqa: E402
+from teachers.depth.depth_anything_v2 import DEFAULT_INPUT_SIZE, DepthAnythingV2Teacher, processor_input_size  # noqa: E402
 from teachers.imaging import network_size  # noqa: E402
 from teachers.registry import build_depth  # noqa: E402
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from labelgen.errors import ConfigError
+from teachers.errors import ConfigError
 from teachers.base import DepthKind, MaskSet, Option, SegmentRequest, Segmenter
-from teachers.seg_simple import ellipse_mask
+from teachers.segment.simple import ellipse_mask
 
 
 def _robust_mode(values: np.ndarray, bins: int = 32) -> float:

@@ -5,7 +5,7 @@ Apache-2.0); module paths and parameter names follow the released checkpoints
 ``video_depth_anything_{vits,vitb,vitl}.pth`` and ``metric_video_depth_anything_{vits,vitb,vitl}.pth``
 exactly, so those state dicts load with ``strict=True``. The metric checkpoints use the same
 architecture; they differ only in what the output means (metres instead of relative disparity)
-and in how the long-video mode aligns windows (see :mod:`teachers.vda.long_video`).
+and in how the long-video mode aligns windows (see :mod:`teachers.depth.vda.long_video`).
 
 Data flow for a clip (B, T, 3, H, W), H and W multiples of 14, T <= 32:
 

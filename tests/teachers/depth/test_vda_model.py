@@ -13,11 +13,11 @@ torch = pytest.importorskip("torch")
 
 import vda_recipe  # noqa: E402  (tests/teachers is on sys.path under pytest's default import mode)
 
-from teachers.vda.long_video import fit_scale_shift, infer_video_depth, window_starts  # noqa: E402
-from teachers.vda.model import CONFIGS, VideoDepthAnything  # noqa: E402
-from teachers.vda.preprocess import effective_input_size, network_size, prepare_frames  # noqa: E402
+from teachers.depth.vda.long_video import fit_scale_shift, infer_video_depth, window_starts  # noqa: E402
+from teachers.depth.vda.model import CONFIGS, VideoDepthAnything  # noqa: E402
+from teachers.depth.vda.preprocess import effective_input_size, network_size, prepare_frames  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 
 @pytest.fixture(scope="module")
@@ -134,9 +134,9 @@ def test_fit_scale_shift_and_window_starts() -> None:
 
 def test_importing_the_package_and_adapter_does_not_import_torch() -> None:
     code = (
-        "import sys, labelgen, teachers.vda, teachers.vda.adapter\n"
+        "import sys, labelgen, teachers.depth.vda, teachers.depth.vda.adapter\n"
         "assert 'torch' not in sys.modules, 'torch imported'\n"
-        "from teachers.vda import VideoDepthAnything\n"
+        "from teachers.depth.vda import VideoDepthAnything\n"
         "assert VideoDepthAnything.__name__ == 'VideoDepthAnything'\n"
     )
     subprocess.run([sys.executable, "-c", code], cwd=REPO, check=True)

@@ -14,7 +14,7 @@ import vda_recipe  # noqa: E402  (tests/teachers is on sys.path under pytest's d
 from labelgen.errors import ConfigError  # noqa: E402
 from teachers.base import DepthKind, WindowInput, sha256_file  # noqa: E402
 from teachers.registry import resolve  # noqa: E402
-from teachers.vda.adapter import VideoDepthAnythingTeacher  # noqa: E402
+from teachers.depth.vda.adapter import VideoDepthAnythingTeacher  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -204,7 +204,7 @@ def test_pickled_object_names_the_code_it_would_run(tmp_path: Path) -> None:
 
 
 def test_a_legacy_torch_file_still_loads(tmp_path: Path) -> None:
-    from teachers.vda.adapter import load_state_dict
+    from teachers.depth.vda.adapter import load_state_dict
 
     path = tmp_path / "legacy.pth"
     torch.save({"a": torch.ones(2)}, path, _use_new_zipfile_serialization=False)
@@ -279,7 +279,7 @@ def test_hf_load_errors_never_relay_weights_only_advice(tmp_path: Path) -> None:
 def _mot17_frames() -> np.ndarray:
     import cv2
 
-    mot17 = Path(__file__).resolve().parents[1] / "data" / "MOT17-mini"  # the suite's copy (tests/data)
+    mot17 = Path(__file__).resolve().parents[2] / "data" / "MOT17-mini"  # the suite's copy (tests/data)
     paths = sorted((mot17 / "train" / "MOT17-02-FRCNN" / "img1").glob("*.jpg"))[:2]
     if not paths:
         pytest.skip("MOT17-mini frames not found")
@@ -290,7 +290,7 @@ def test_device_preprocessing_matches_the_cv2_path(frames: np.ndarray) -> None:
     """uint8 frames resized and normalised by torch equal the official cv2 float32 path to float32
     rounding (documented bound: 2.2e-6 absolute), up- and downscaled, on the parity and 1080p frames."""
     from teachers.imaging import normalised_input
-    from teachers.vda.preprocess import effective_input_size, network_size, prepare_frames_on_device
+    from teachers.depth.vda.preprocess import effective_input_size, network_size, prepare_frames_on_device
 
     mot17 = _mot17_frames()
     cases = [(frames[:4], 70), (frames[:4], 98), (frames[:2], 518), (mot17, 518), (mot17, 280), (mot17[:1], 1100)]

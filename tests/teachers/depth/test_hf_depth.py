@@ -22,7 +22,7 @@ import hf_tiny  # noqa: E402  (tests/teachers is on sys.path under pytest's defa
 
 from labelgen.errors import ConfigError  # noqa: E402
 from teachers.base import DepthKind, WindowInput, sha256_dir  # noqa: E402
-from teachers.hf_depth import (  # noqa: E402
+from teachers.depth.hf_depth import (  # noqa: E402
     HfDepthTeacher,
     Layout,
     Preprocessing,
@@ -359,16 +359,16 @@ def test_missing_model_dir_and_files_are_config_errors(tmp_path: Path, checkpoin
 
 
 def test_importing_the_module_imports_neither_torch_nor_transformers() -> None:
-    code = "import sys, teachers.hf_depth\nassert not {'torch', 'transformers'} & set(sys.modules), sorted(sys.modules)"
-    subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[2], check=True)
+    code = "import sys, teachers.depth.hf_depth\nassert not {'torch', 'transformers'} & set(sys.modules), sorted(sys.modules)"
+    subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[3], check=True)
 
 
 def test_resolving_the_kind_imports_neither_torch_nor_transformers(checkpoints) -> None:
     code = (
-        "import sys\nfrom teachers.hf_depth import HfDepthTeacher\n"
+        "import sys\nfrom teachers.depth.hf_depth import HfDepthTeacher\n"
         f"print(HfDepthTeacher.resolve_kind({{'model': {str(checkpoints['zoedepth'])!r}}}).value)\n"
         "assert not {'torch', 'transformers'} & set(sys.modules)"
     )
-    root = Path(__file__).resolve().parents[2]
+    root = Path(__file__).resolve().parents[3]
     out = subprocess.run([sys.executable, "-c", code], cwd=root, check=True, capture_output=True, text=True)
     assert out.stdout.strip() == "metric"

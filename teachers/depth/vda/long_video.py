@@ -28,8 +28,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from teachers.vda.model import VideoDepthAnything
-from teachers.vda.preprocess import effective_input_size, network_size, prepare_frames, resize_depth
+from teachers.depth.vda.model import VideoDepthAnything
+from teachers.depth.vda.preprocess import effective_input_size, network_size, prepare_frames, resize_depth
 
 WINDOW = 32
 OVERLAP = 10
