@@ -152,7 +152,7 @@ class SimulatedDepth(DepthTeacher):
             for name, (c, h, w, stride) in FEATURES.items()
         }
 
-    def predict(self, window: WindowInput, features: Sequence[str] = ()) -> DepthPrediction:
+    def _predict(self, window: WindowInput, features: Sequence[str] = ()) -> DepthPrediction:
         t = window.images.shape[0]
         self.accelerator.run([self.seconds] * t)  # one kernel per frame, launched together
         return DepthPrediction(self._depth[:t], self.kind, {n: FeatureMap(self._features[n].data[:t], self._features[n].stride) for n in features})
@@ -169,7 +169,7 @@ class SimulatedSegmenter(Segmenter):
         super().__init__()
         self.accelerator, self.seconds = accelerator, ms / 1000
 
-    def segment(self, request: SegmentRequest) -> MaskSet:
+    def _segment(self, request: SegmentRequest) -> MaskSet:
         self.accelerator.run([self.seconds])
         masks = []
         for i in range(len(request)):

@@ -242,7 +242,7 @@ def pipeline_rows(sizes: Sizes, device: str, tmp: Path, smoke: bool, repeats: in
     from labelgen.labels_torch import compute_labels_torch
     from labelgen.mot import Sequence
     from labelgen.pipeline import RunConfig, label_sequence
-    from labelgen.windows import plan_windows
+    from labelgen.windows import plan_label_windows
     from teachers.base import MaskSet, WindowInput
     from teachers.segment.sam2 import Sam2Segmenter
     from teachers.depth.vda.adapter import VideoDepthAnythingTeacher
@@ -374,7 +374,7 @@ def pipeline_rows(sizes: Sizes, device: str, tmp: Path, smoke: bool, repeats: in
 
     attempt("labels", "", labels_rows)
 
-    plan = plan_windows(sizes.frames, sizes.window, sizes.stride)
+    plan = plan_label_windows(sizes.frames, sizes.window, sizes.stride)
     network_frames = sum(len(w.indices) for w in plan)
     seq_text = f"{sizes.frames} frames, window {sizes.window}/{sizes.stride}, {n_boxes} boxes"
     teacher_only = math.nan
@@ -423,7 +423,7 @@ def _median_seconds(run: Callable[[], Any], repeats: int) -> float:
 def vda_case(size: str, sizes: Sizes, device: str) -> tuple[str, Callable[[], int]]:
     import torch
 
-    from teachers.depth.vda import VideoDepthAnything
+    from teachers.depth.vda.model import VideoDepthAnything
 
     model = VideoDepthAnything.from_config(size).to(device).eval()
     clip = torch.randn(1, sizes.vda_frames, 3, *sizes.vda_hw, device=device)
@@ -478,7 +478,7 @@ def depth_anything_case(
 def edgetam_case(sizes: Sizes, device: str, tmp: Path, smoke: bool) -> tuple[str, Callable[[], int]]:
     from transformers import EdgeTamModel
 
-    from teachers.segment.repvit import edgetam_config
+    from teachers.segment.repvit_model import edgetam_config
     from teachers.segment.sam2 import EdgeTamSegmenter
 
     if smoke:

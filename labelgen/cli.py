@@ -12,6 +12,7 @@ import click
 from labelgen import __version__
 from labelgen.cli_consume import export_coco_command, preview_command, qa_command
 from labelgen.errors import LabelgenError
+from labelgen.shard.writer import COMPRESSIONS
 
 log = logging.getLogger("labelgen")
 
@@ -234,46 +235,68 @@ _LISTED_IMAGES = 20  # bad images listed per sequence in the text summary (--jso
 
 @main.command()
 def teachers() -> None:
-    """List the depth teachers and segmenters, with their options.
+    """List the depth teachers and segmenters, with their options and where each comes from.
 
-    Give a teacher on the command line as NAME or NAME:key=value,key=value, e.g.
-    --depth file:dir=depth,scale=0.001 or --segmenter grabcut:iterations=5.
+    \b
+    Give a teacher on the command line as
+      NAME[:key=value,...]                  a listed teacher, e.g. --depth file:dir=depth,scale=0.001
+                                            or --segmenter grabcut:iterations=5
+      package.module:Class[:key=value,...]  any DepthTeacher/Segmenter class by module path (a name
+                                            with a '.' is a module path; options after a second ':')
+
+    Each teacher's origin is shown in brackets: built-in, or plugin DISTRIBUTION VERSION for a
+    teacher an installed package adds through the entry-point group labelgen.teachers (entry
+    point name depth.NAME or segmenter.NAME, value module:Class; see examples/plugin). A broken
+    plugin is listed as BROKEN with the reason; a built-in wins over a plugin of the same name.
     """
     from teachers import registry
 
     for role, title in ((registry.DEPTH, "Depth teachers (--depth)"), (registry.SEGMENTER, "Segmenters (--segmenter)")):
         click.secho(title, bold=True)
         for entry in registry.entries(role):
-            cls = entry.load_class()
+            origin = entry.origin if entry.entry_point is None else f"{entry.origin}: {entry.entry_point}"
+            try:
+                cls = entry.load_class()
+            except LabelgenError:  # a broken plugin: listed with its reason, the others unaffected
+                click.echo(f"  {entry.name:<18} BROKEN: {entry.problem()} [{origin}]")
+                continue
             extra = ""
             if role == registry.DEPTH:
-                feats = ", ".join(getattr(cls, "feature_strides", {}) or {})
-                extra = f" [features: {feats}]" if feats else ""
-            click.echo(f"  {entry.name:<18} {cls.description}{extra}")
+                try:  # the contract for the default options, read from the declarations
+                    contract = cls.resolve(cls.check_options({}, require=False))
+                    extra = f" [kind: {contract.kind.value}{', features: ' if contract.features else ''}{', '.join(contract.features)}]"
+                except LabelgenError:  # it depends on a required option (hf-depth: the model's config)
+                    extra = " [kind: from its options]"
+            click.echo(f"  {entry.name:<18} {cls.description}{extra} [{entry.origin}]")
             for key, opt in cls.options.items():
                 choices = f" ({'|'.join(opt.choices)})" if opt.choices else ""
-                if opt.required:
-                    default = "required"
-                else:
-                    default = "default: by data type" if opt.default is None else f"default {opt.default}"
-                if opt.constraint():
-                    default += f"; must be {opt.constraint()}"
-                click.echo(f"      {key}={opt.type.__name__}{choices}  {opt.help}; {default}")
+                # (an option without a fixed default says in its help what it falls back to)
+                notes = ["required"] if opt.required else [] if opt.default is None else [f"default {opt.default}"]
+                notes += [f"must be {opt.constraint()}"] if opt.constraint() else []
+                click.echo(f"      {key}={opt.type.__name__}{choices}  {'; '.join([opt.help, *notes])}")
+    warnings = registry.plugin_warnings()
+    if warnings:
+        click.secho("Plugin warnings", bold=True)
+        for line in warnings:
+            click.secho(f"  warning: {line}", fg="yellow")
 
 
 @main.command()
 @click.argument("root", type=click.Path(path_type=Path))
 @click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path), help="Output folder: one <sequence>.h5 per sequence.")
-@click.option("--depth", default="groundplane", show_default=True, help="Depth teacher spec: NAME[:key=value,...] (see `labelgen teachers`).")
-@click.option("--segmenter", default="occluder", show_default=True, help="Segmenter spec: NAME[:key=value,...].")
+@click.option("--depth", default="groundplane", show_default=True, help="Depth teacher spec: NAME[:key=value,...] (see `labelgen teachers`: built-ins and installed plugins), "
+                   "or any DepthTeacher class by module path: package.module:Class[:key=value,...] (a name with a '.' is a "
+                   "module path, the class follows the first ':', options the second).")
+@click.option("--segmenter", default="occluder", show_default=True, help="Segmenter spec: NAME[:key=value,...], or any Segmenter class by module path: "
+                   "package.module:Class[:key=value,...] (as --depth).")
 @click.option("--window", type=int, default=8, show_default=True, help="Frames per depth-teacher window (B).")
 @click.option("--stride", type=int, default=4, show_default=True, help="Frames between window starts (S). Per-frame stand-ins (--depth file, groundplane) run windows side by side (S = B): overlap would only repeat their work.")
 @click.option("--features", help="Comma-separated teacher feature maps to store (e.g. layer_2,layer_3,layer_4).")
 @click.option("--save-depth", is_flag=True, help="Also store the stitched depth map of every frame (float16).")
 @click.option("--keep-overlaps", is_flag=True, help="Let overlapping masks share pixels (default: the nearest instance takes them).")
 @click.option("--device", default="cpu", show_default=True, type=click.Choice(["cpu", "cuda"]), help="Where teachers run.")
-@click.option("--depth-compression", default="gzip", show_default=True, type=click.Choice(["gzip", "lzf", "none"]), help="HDF5 compression of --save-depth maps (gzip and lzf need no plugin).")
-@click.option("--feature-compression", default="none", show_default=True, type=click.Choice(["gzip", "lzf", "none"]), help="HDF5 compression of feature maps (float16 features barely compress; gzip reads ~10x slower).")
+@click.option("--depth-compression", default="gzip", show_default=True, type=click.Choice(COMPRESSIONS), help="HDF5 compression of --save-depth maps (gzip and lzf need no plugin).")
+@click.option("--feature-compression", default="none", show_default=True, type=click.Choice(COMPRESSIONS), help="HDF5 compression of feature maps (float16 features barely compress; gzip reads ~10x slower).")
 @click.option("--feature-dtype", default="float16", show_default=True, type=click.Choice(["float16", "float32", "bfloat16", "int8"]),
               help="Storage type of feature maps; readers decode every one to float32 (schemas/shard_v2.md, 'Feature "
                    "encodings'). float32: exact teacher output, twice the bytes; bfloat16: float32's range, 2^-8 relative "

@@ -51,10 +51,9 @@ from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 
-from labelgen.errors import LabelgenError
 from labelgen.labels import (
-    FLAG_EMPTY_MASK, FLAG_SEGMENTER_FALLBACK, InstanceLabels, compute_labels, norm_sample, resize_depth,
-    resize_depth_regions,
+    FLAG_EMPTY_MASK, FLAG_SEGMENTER_FALLBACK, InstanceLabels, compute_labels, norm_sample, resize_depth_regions,
+    resize_depth_to_image,
 )
 from labelgen.mot import Sequence
 from labelgen.mot.sequence import Frame
@@ -325,19 +324,14 @@ class _Stages:
         prediction = job.depth_teacher.predict(
             WindowInput(decoded.images, [f.image_path for f in frames], [f.frame for f in frames], job.seq.path),
             job.features,
-        )
-        if prediction.kind != job.depth_teacher.kind:
-            raise LabelgenError(
-                f"depth teacher '{job.depth_teacher.name}' returned kind {prediction.kind.value}, "
-                f"declared {job.depth_teacher.kind.value}"
-            )
+        )  # checked against the teacher's contract (frames, kind, features) by DepthTeacher.predict
         yield _Predicted(decoded, prediction)
 
     # stitch: _Predicted -> _Stitched per final frame
     def stitch(self, predicted: _Predicted) -> Iterator[_Stitched]:
         job, decoded = self.job, predicted.decoded
         finals = list(job.stitcher.add(decoded.window, predicted.prediction))
-        if not finals:  # plan_windows finalises at least the frames from one start to the next
+        if not finals:  # plan_label_windows finalises at least the frames from one start to the next
             raise RuntimeError(f"window {decoded.window.number} finalised no frame")
         for number, final in enumerate(finals):
             if final.index not in decoded.slots:  # and each in the last window that has it
@@ -345,7 +339,7 @@ class _Stages:
             frame = job.seq.frame_at(final.index)
             boxes = frame.boxes
             regions = boxes.regions(self.width, self.height)
-            full = resize_depth(final.depth, self.width, self.height) if job.segmenter.uses_depth else None
+            full = resize_depth_to_image(final.depth, self.width, self.height) if job.segmenter.uses_depth else None
             request = SegmentRequest(
                 image=decoded.images[decoded.slots[final.index]],
                 boxes=boxes.xywh,
@@ -364,8 +358,7 @@ class _Stages:
     def segment(self, stitched: _Stitched) -> Iterator[_Segmented]:
         request = stitched.request
         if len(request):
-            masks = self.job.segmenter.segment(request)
-            masks.check_against(request)
+            masks = self.job.segmenter.segment(request)  # checked against the request by Segmenter.segment
         else:
             masks = MaskSet([], np.zeros(0, bool))
         if stitched.last_of is not None:  # its images are no longer needed

@@ -16,22 +16,22 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
-import h5py
 import numpy as np
 
 from labelgen import __version__
 from labelgen import fingerprint as fp
 from labelgen.atomic import clean_up_dead_runs
-from labelgen.errors import ConfigError, LabelgenError
+from labelgen.errors import ConfigError, LabelgenError, ShardError
 from labelgen.lock import ShardLock, ShardLocked, describe_holder, is_locked, lock_path
 from labelgen.labels import norm_constants
 from labelgen.mot import BoxFilter, Sequence, discover
 from labelgen.profiles import PROFILES
 from labelgen.profiles import deptr_mot
 from labelgen.profiles.deptr_mot import DEFAULT_FEATURES, DEFAULT_INPUTS, PROFILE, DeptrSettings
+from labelgen.shard.hdf5 import open_hdf5
 from labelgen.shard.writer import COMPRESSIONS, FEATURE_DTYPES, ShardWriter
 from labelgen.clips import plan_training_clips
-from labelgen.windows import Stitcher, plan_windows
+from labelgen.windows import Stitcher, plan_label_windows
 from schemas import CURRENT_VERSION
 from teachers import registry
 from teachers.base import DepthTeacher, Segmenter
@@ -79,8 +79,9 @@ class RunConfig:
         depth teacher offers (the alignment loss's maps; none for the stand-ins)."""
         features = tuple(self.features)
         if not features:
-            depth_cls, _ = registry.resolve(registry.DEPTH, self.depth)
-            features = tuple(f for f in DEFAULT_FEATURES if f in depth_cls.feature_strides)
+            depth_cls, depth_opts = registry.resolve(registry.DEPTH, self.depth)
+            offered = depth_cls.resolve(depth_opts).features  # type: ignore[attr-defined]
+            features = tuple(f for f in DEFAULT_FEATURES if f in offered)
         return DeptrSettings(
             clip_length=self.clip_length,
             clip_interval=self.clip_interval,
@@ -205,9 +206,9 @@ def shard_state(
     if not path.exists():
         return ShardState(False)
     try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        return ShardState(False, f"{path.name} is not a readable shard ({exc})", "invalid")
+        f = open_hdf5(path)
+    except ShardError as exc:
+        return ShardState(False, str(exc), "invalid")
     with f:
         version = f.attrs.get("schema_version")
         if version is None or "instances" not in f:
@@ -290,22 +291,25 @@ def check_collisions(seqs: list[Sequence], out_dir: Path) -> None:
 
 
 def check_window(teacher: DepthTeacher, window: int, stride: int) -> tuple[int, int, str]:
-    """The (window, stride, policy) to run with, or a ConfigError."""
+    """The (window, stride, policy) to plan the sequence's windows with, from the teacher's contract,
+    or a ConfigError naming --window/--stride before any frame is read. (Each call's window is
+    checked again by :meth:`DepthTeacher.predict`.)"""
+    contract = teacher.contract
     if stride > window:
         raise ConfigError(f"stride {stride} > window {window} would skip frames")
-    if teacher.required_window is not None:
-        need = tuple(teacher.required_window)
+    if contract.required_window is not None:
+        need = contract.required_window
         if (window, stride) != need:
             raise ConfigError(
                 f"depth teacher '{teacher.name}' in this mode runs windows of {need[0]} with stride {need[1]}; "
                 f"got --window {window} --stride {stride}"
             )
-        return window, stride, "pad" if teacher.aligns_windows else "cover"
-    if window > teacher.max_window:
+        return window, stride, "pad" if contract.aligns_windows else "cover"
+    if window > contract.max_window:
         raise ConfigError(
-            f"--window {window} is longer than depth teacher '{teacher.name}' accepts (at most {teacher.max_window} frames)"
+            f"--window {window} is longer than depth teacher '{teacher.name}' accepts (at most {contract.max_window} frames)"
         )
-    if teacher.frames_are_independent:
+    if contract.frames_are_independent:
         # Each frame's depth depends on that frame alone: overlapping windows would predict
         # the shared frames again and blend identical maps. Windows side by side (the shard
         # records this stride).
@@ -376,14 +380,14 @@ def label_sequence(
             flagged=flagged, seconds=time.perf_counter() - started,
         )
     window, stride, policy = check_window(depth_teacher, config.window, config.stride)
-    depth_teacher.check_features(config.features)
     from labelgen import engine
 
+    contract = depth_teacher.contract  # features it lacks are refused by its predict(), at the first window
     job = engine.Job(
-        seq, depth_teacher, segmenter, plan_windows(seq.num_frames, window, stride, policy),
-        Stitcher(depth_teacher.kind, teacher_aligns=depth_teacher.aligns_windows),
+        seq, depth_teacher, segmenter, plan_label_windows(seq.num_frames, window, stride, policy),
+        Stitcher(contract.kind, teacher_aligns=contract.aligns_windows),
         features=tuple(config.features),
-        feature_strides={name: depth_teacher.available_features()[name] for name in config.features},
+        feature_strides={name: contract.features[name] for name in config.features if name in contract.features},
         save_depth=config.save_depth, keep_overlaps=config.keep_overlaps,
     )
     depth_teacher.start_sequence()

@@ -5,6 +5,7 @@ only when an adapter is built.
 """
 
 from teachers.base import (
+    DepthContract,
     DepthKind,
     DepthPrediction,
     DepthTeacher,
@@ -17,6 +18,7 @@ from teachers.base import (
 )
 
 __all__ = [
+    "DepthContract",
     "DepthKind",
     "DepthPrediction",
     "DepthTeacher",

@@ -39,7 +39,7 @@ import torch.nn.functional as F
 
 from labelgen.alignment import DEPTR_ALIGNMENT, loss_ready_for_input
 from labelgen.clips import last_clip_of_row, plan_training_clips
-from labelgen.errors import ConfigError, LabelgenError
+from labelgen.errors import ConfigError
 from labelgen.labels import (
     FLAG_CLIPPED,
     FLAG_EMPTY_MASK,
@@ -227,8 +227,9 @@ class DeptrSettings:
 
 
 def check_teachers(depth_teacher: DepthTeacher, segmenter: Segmenter, settings: DeptrSettings) -> None:
-    """A ConfigError, before any frame is read, for teachers the profile cannot run."""
-    if type(depth_teacher).predict_trainer_clip is DepthTeacher.predict_trainer_clip and not depth_teacher.frames_are_independent:
+    """A ConfigError, before any frame is read, for teachers the profile cannot run. (The features
+    asked for are checked against the teacher's contract by its predict_trainer_clip.)"""
+    if not depth_teacher.supports_trainer_clips:
         raise ConfigError(
             f"depth teacher '{depth_teacher.name}' does not support the deptr-mot profile "
             "(it has no predict_trainer_clip: the trainer's own preprocessing of its input frames)"
@@ -238,7 +239,6 @@ def check_teachers(depth_teacher: DepthTeacher, segmenter: Segmenter, settings: 
             f"segmenter '{segmenter.name}' reads the frame's depth, which in the deptr-mot profile depends on the clip; "
             "use a segmenter that does not (sam2, edgetam, file, box, ellipse, grabcut)"
         )
-    depth_teacher.check_features(settings.features)
 
 
 def label_sequence(
@@ -289,12 +289,7 @@ def label_sequence(
                 prediction = depth_teacher.predict_trainer_clip(
                     TrainerClip(batch, [f.image_path for f in frames], [f.frame for f in frames], seq.path),
                     settings.features,
-                )
-                if prediction.depth.shape != (len(clip.rows), *inp.hw):
-                    raise LabelgenError(
-                        f"depth teacher '{depth_teacher.name}' returned depth {prediction.depth.shape} for a clip "
-                        f"{(len(clip.rows), *inp.hw)}"
-                    )
+                )  # (T, H, W) of the clip, the declared kind and features: checked by predict_trainer_clip
                 for slot, row in enumerate(clip.rows):
                     state = states[k].get(row)
                     if state is None:
@@ -364,9 +359,7 @@ def _segment(segmenter: Segmenter, seq: MotSequence, row: int, frame01: np.ndarr
         sequence_dir=seq.path,
         source_size=None if (width, height) == tuple(seq.size) else tuple(seq.size),
     )
-    masks = segmenter.segment(request)
-    masks.check_against(request)
-    return FrameMasks.from_masks(masks)
+    return FrameMasks.from_masks(segmenter.segment(request))  # checked against the request by Segmenter.segment
 
 
 def _write_feature(group, feature_format: str, name: str, row: int, data: np.ndarray, stride: float, hw: tuple[int, int]) -> None:

@@ -37,7 +37,15 @@ from teachers.base import DepthKind
 
 log = logging.getLogger("labelgen")
 
-COMPRESSIONS = ("none", "gzip", "lzf")
+# The HDF5 compressions a shard's depth and feature maps may use (both ship with h5py: no plugin
+# needed), with their h5py dataset options. The one list of names: RunConfig and the CLI's
+# --depth-compression / --feature-compression choices use COMPRESSIONS.
+_COMPRESSION_KWARGS: dict[str, dict[str, Any]] = {
+    "none": {},
+    "gzip": {"compression": "gzip", "compression_opts": 1, "shuffle": True},
+    "lzf": {"compression": "lzf", "shuffle": True},
+}
+COMPRESSIONS = tuple(_COMPRESSION_KWARGS)
 # How feature maps are stored (schemas/shard_v2.md, "Feature encodings"): float32 keeps teacher maps
 # exact (parity checks); float16 (the default) halves them; bfloat16 (float32's upper 16 bits,
 # rounded to nearest even, in a uint16 dataset) keeps float32's range; int8 quarters them, with a
@@ -51,13 +59,9 @@ DEFAULT_PROFILE = "default"
 
 
 def compression_kwargs(name: str) -> dict[str, Any]:
-    """h5py dataset options for a compression name. ``gzip`` and ``lzf`` both ship with h5py."""
-    if name == "none":
-        return {}
-    if name == "gzip":
-        return {"compression": "gzip", "compression_opts": 1, "shuffle": True}
-    if name == "lzf":
-        return {"compression": "lzf", "shuffle": True}
+    """h5py dataset options for a compression name (one of :data:`COMPRESSIONS`)."""
+    if name in _COMPRESSION_KWARGS:
+        return dict(_COMPRESSION_KWARGS[name])
     raise ValueError(f"unknown compression {name!r}; choose from {', '.join(COMPRESSIONS)}")
 
 

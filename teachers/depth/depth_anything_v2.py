@@ -29,7 +29,7 @@ from typing import Any, ClassVar, Mapping, Sequence
 import numpy as np
 
 from teachers.errors import ConfigError
-from teachers.base import DepthKind, DepthPrediction, DepthTeacher, FeatureMap, Option, WindowInput, sha256_dir
+from teachers.base import DepthKind, DepthPrediction, DepthTeacher, FeatureMap, Option, WindowInput
 from teachers.hf import load_pretrained, resolve_model_dir
 from teachers.imaging import PATCH, network_size, normalised_input
 
@@ -71,7 +71,7 @@ def preprocess(images: np.ndarray, input_size: int) -> np.ndarray:
 
 
 class DepthAnythingV2Teacher(DepthTeacher):
-    """Per-frame Depth Anything V2; ``predict`` returns (T, H, W) float32 relative disparity."""
+    """Per-frame Depth Anything V2; ``_predict`` returns (T, H, W) float32 relative disparity."""
 
     name = "depth-anything-v2"
     description = "Depth Anything V2 (transformers), per-frame relative disparity, DPT neck features"
@@ -97,7 +97,6 @@ class DepthAnythingV2Teacher(DepthTeacher):
 
     def __init__(self, device: str = "cpu", **options: Any) -> None:
         super().__init__(device, **options)
-        import torch
         from transformers import AutoModelForDepthEstimation
 
         self.batch = int(self.config["batch"])
@@ -108,22 +107,10 @@ class DepthAnythingV2Teacher(DepthTeacher):
         self.input_size = int(self.config["input_size"])
         self.model = load_pretrained(AutoModelForDepthEstimation, self.model_dir, self.name)
         self.model.to(device).eval()
-        self._torch = torch
-        self._hash: str | None = None
 
-    def checkpoint_hashes(self) -> dict[str, str]:
-        if self._hash is None:
-            self._hash = sha256_dir(self.model_dir)
-        return {str(self.model_dir): self._hash}
+    def _predict(self, window: WindowInput, features: tuple[str, ...]) -> DepthPrediction:
+        import torch
 
-    def predict(self, window: WindowInput, features: Sequence[str] = ()) -> DepthPrediction:
-        torch = self._torch
-        unknown = sorted(set(features) - set(self.feature_strides))
-        if unknown:
-            raise ConfigError(
-                f"teacher '{self.name}': unknown feature(s) {', '.join(unknown)}; "
-                f"available: {', '.join(self.feature_strides)}"
-            )
         height, width = window.images.shape[1:3]
         order = ("neck_4", "neck_3", "neck_2", "neck_1")  # fusion-stage output order, coarse to fine
         captured: list[Sequence[Any]] = []

@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping
 
 import cv2
 import numpy as np
 
-from teachers.errors import DataError, ConfigError
-from teachers.base import DepthKind, DepthPrediction, DepthTeacher, Option, TrainerClip, WindowInput
+from teachers.errors import DataError
+from teachers.base import DepthContract, DepthKind, DepthPrediction, DepthTeacher, Option, TrainerClip, WindowInput
 
 # The multiplier a map's data type implies when ``scale`` is not given: 16-bit integer maps
 # (the PNG convention, e.g. Kinect/RealSense, KITTI-style exports) hold millimetres, float maps
@@ -73,9 +74,14 @@ class FileDepth(DepthTeacher):
         "threads": Option(int, 2, "maps read side by side", min=1, affects_labels=False),
     }
 
+    @classmethod
+    def resolve(cls, options: Mapping[str, Any]) -> DepthContract:
+        """The declarations, with the kind the ``kind`` option names."""
+        kind = options.get("kind") or cls.options["kind"].default
+        return dataclasses.replace(super().resolve(options), kind=DepthKind(kind))
+
     def __init__(self, device: str = "cpu", **options) -> None:
         super().__init__(device, **options)
-        self.kind = DepthKind(self.config["kind"])
         self.dir = self.config["dir"]
         self.scale: float | None = self.config["scale"]
         self._applied: dict[str, float] = {}  # data type -> multiplier, for the current sequence
@@ -160,18 +166,16 @@ class FileDepth(DepthTeacher):
                 path,
             )
 
-    def predict_trainer_clip(self, clip: TrainerClip, features: Sequence[str] = ()) -> DepthPrediction:
+    def _predict_trainer_clip(self, clip: TrainerClip, features: tuple[str, ...]) -> DepthPrediction:
         # The clip's frames are resized to the trainer's input (possibly stretched, e.g. to
         # 480x2048): the maps' aspect is checked against the frames on disk (seqinfo.ini's size).
         self._frame_size = _seqinfo_size(Path(clip.sequence_dir)) or ()  # unknown: not checked
         try:
-            return super().predict_trainer_clip(clip, features)
+            return super()._predict_trainer_clip(clip, features)
         finally:
             self._frame_size = None
 
-    def predict(self, window: WindowInput, features: Sequence[str] = ()) -> DepthPrediction:
-        if features:
-            raise ConfigError(f"depth teacher 'file' offers no features (asked for {', '.join(features)})")
+    def _predict(self, window: WindowInput, features: tuple[str, ...]) -> DepthPrediction:
         size = tuple(window.images.shape[1:3]) if self._frame_size is None else self._frame_size
         paths = [Path(p) for p in window.image_paths]
         # Maps are written in place into one array of the frames' size (no stack); a map of

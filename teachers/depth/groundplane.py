@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Sequence
-
 import numpy as np
 
-from teachers.errors import ConfigError
 from teachers.base import DepthKind, DepthPrediction, DepthTeacher, Option, WindowInput
 
 
@@ -47,8 +44,6 @@ class GroundPlaneDepth(DepthTeacher):
             self._cache[key] = np.repeat(column[:, None], width, axis=1)
         return self._cache[key]
 
-    def predict(self, window: WindowInput, features: Sequence[str] = ()) -> DepthPrediction:
-        if features:
-            raise ConfigError(f"depth teacher 'groundplane' offers no features (asked for {', '.join(features)})")
+    def _predict(self, window: WindowInput, features: tuple[str, ...]) -> DepthPrediction:
         t, h, w, _ = window.images.shape
         return DepthPrediction(np.repeat(self.depth_map(w, h)[None], t, axis=0), self.kind)

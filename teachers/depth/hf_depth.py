@@ -52,21 +52,23 @@ bicubically; for DPT padding it is the network input), then resized bilinearly w
 bicubic) to the frame's (H, W). Output (T, H, W) float32. No dense features are offered (any
 feature name is a ConfigError): the neck layouts and strides differ between the families.
 
-The depth kind (``kind=auto``) comes from ``config.json`` (:meth:`HfDepthTeacher.resolve_kind`).
+The depth kind (``kind=auto``) comes from ``config.json``, read without building the teacher
+(:meth:`HfDepthTeacher.resolve`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, Mapping, Sequence
+from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
 from teachers.errors import ConfigError
-from teachers.base import DepthKind, DepthPrediction, DepthTeacher, Option, WindowInput, sha256_dir
+from teachers.base import DepthContract, DepthKind, DepthPrediction, DepthTeacher, Option, WindowInput
 from teachers.hf import load_pretrained, resolve_model_dir
 
 NAME = "hf-depth"
@@ -571,14 +573,14 @@ def kind_from_config(config: Mapping[str, Any], where: Path | str = "config.json
 
 
 class HfDepthTeacher(DepthTeacher):
-    """Per-frame depth from any transformers depth-estimation checkpoint; ``predict`` returns
+    """Per-frame depth from any transformers depth-estimation checkpoint; ``_predict`` returns
     (T, H, W) float32 in the units of ``self.kind``."""
 
     name = NAME
     description = (
         "any transformers depth-estimation checkpoint (DPT, Depth Anything, ZoeDepth, GLPN), with its own preprocessing"
     )
-    kind = DepthKind.RELATIVE_DISPARITY  # set per instance from the checkpoint (resolve_kind)
+    kind = DepthKind.RELATIVE_DISPARITY  # resolved per options from the checkpoint (resolve)
     options: ClassVar[Mapping[str, Option]] = {
         "model": Option(
             str, None, "local model dir or cached hub id", required=True,
@@ -593,43 +595,34 @@ class HfDepthTeacher(DepthTeacher):
     feature_strides: ClassVar[Mapping[str, float]] = {}
 
     @classmethod
-    def resolve_kind(cls, options: Mapping[str, Any]) -> DepthKind:
-        """The depth kind for these options: ``kind`` when given, else from the model folder's
-        config.json (:func:`kind_from_config`). Reads JSON only: imports neither torch nor transformers."""
+    def resolve(cls, options: Mapping[str, Any]) -> DepthContract:
+        """The declarations, with the depth kind for these options: ``kind`` when given, else from
+        the model folder's config.json (:func:`kind_from_config`). Reads JSON only: imports neither
+        torch nor transformers."""
         kind = options.get("kind") or "auto"
         if kind not in KINDS:
             raise ConfigError(f"teacher '{NAME}': option kind={kind!r} must be one of {', '.join(KINDS)}")
-        if kind != "auto":
-            return DepthKind(kind)
-        model = options.get("model")
-        if not model:
-            raise ConfigError(f"teacher '{NAME}': option model=STR is required (local model dir or cached hub id)")
-        model_dir = resolve_model_dir(str(model), NAME)
-        path = model_dir / "config.json"
-        return kind_from_config(_read_json(path, "model config"), path)
+        if kind == "auto":
+            model = options.get("model")
+            if not model:
+                raise ConfigError(f"teacher '{NAME}': option model=STR is required (local model dir or cached hub id)")
+            path = resolve_model_dir(str(model), NAME) / "config.json"
+            kind = kind_from_config(_read_json(path, "model config"), path)
+        return dataclasses.replace(super().resolve(options), kind=DepthKind(kind))
 
     def __init__(self, device: str = "cpu", **options: Any) -> None:
-        super().__init__(device, **options)
+        super().__init__(device, **options)  # the contract (kind) resolved by DepthTeacher
         self.batch = int(self.config["batch"])
         self.model_dir = resolve_model_dir(str(self.config["model"]), self.name)
-        self.kind = self.resolve_kind(self.config)
         self.preprocessing = Preprocessing.from_folder(self.model_dir, int(self.config["size"]))
-        import torch
         from transformers import AutoModelForDepthEstimation
 
         self.model = load_pretrained(AutoModelForDepthEstimation, self.model_dir, self.name)
         self.model.to(device).eval()
-        self._torch = torch
-        self._hash: str | None = None
 
-    def checkpoint_hashes(self) -> dict[str, str]:
-        if self._hash is None:
-            self._hash = sha256_dir(self.model_dir)
-        return {str(self.model_dir): self._hash}
+    def _predict(self, window: WindowInput, features: tuple[str, ...]) -> DepthPrediction:
+        import torch
 
-    def predict(self, window: WindowInput, features: Sequence[str] = ()) -> DepthPrediction:
-        torch = self._torch
-        self.check_features(features)
         height, width = window.images.shape[1:3]
         on_cuda = torch.device(self.device).type == "cuda"
         depths: list[np.ndarray] = []

@@ -161,7 +161,7 @@ class FileSegmenter(Segmenter):
         self._mots: OrderedDict[Path, MotsIndex] = OrderedDict()
 
     # ----------------------------------------------------------------------------------------
-    def segment(self, request: SegmentRequest) -> MaskSet:
+    def _segment(self, request: SegmentRequest) -> MaskSet:
         if self.format == "mots":
             return self._segment_mots(request)
         folder = Path(request.sequence_dir) / self.dir

@@ -67,7 +67,7 @@ class GrabCutSegmenter(Segmenter):
             return ellipse_mask(region, box), True
         return out, False
 
-    def segment(self, request: SegmentRequest) -> MaskSet:
+    def _segment(self, request: SegmentRequest) -> MaskSet:
         masks, fallback = [], []
         for i in range(len(request)):
             own = request.box_region(i)  # GrabCut's rectangle is the box, whatever region is asked for

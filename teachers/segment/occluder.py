@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from teachers.errors import ConfigError
 from teachers.base import DepthKind, MaskSet, Option, SegmentRequest, Segmenter
 from teachers.segment.simple import ellipse_mask
 
@@ -39,9 +38,8 @@ class OccluderSegmenter(Segmenter):
         ),
     }
 
-    def segment(self, request: SegmentRequest) -> MaskSet:
-        if request.depth is None or request.depth_kind is None:
-            raise ConfigError("segmenter 'occluder' needs the depth teacher's map; none was given")
+    def _segment(self, request: SegmentRequest) -> MaskSet:
+        # request.depth is set: Segmenter.segment refuses a request without it (uses_depth)
         depth, kind, tol = request.depth, request.depth_kind, self.config["tolerance"]
         n = len(request)
         regions = [request.region_of(i) for i in range(n)]

@@ -6,10 +6,11 @@ low-resolution logits are upsampled to the frame size (bilinear, half-pixel cent
 SAM 2 post-processing does) one box at a time and only inside the box's region, then
 thresholded at logit 0, so no full-frame float mask is ever held for all boxes at once.
 
-:meth:`_PromptSegmenter.segment_many` takes several frames (e.g. a window's) and runs the image
-encoder on up to ``batch`` of them at once, then each frame's prompts as :meth:`segment` does;
-its masks are those of one :meth:`segment` call per frame. Masks are thresholded on the device
-and come back to the host as one bool copy per frame (pinned, non-blocking on CUDA);
+:meth:`Segmenter.segment_many` (here :meth:`_PromptSegmenter._segment_many`) takes several frames
+(e.g. a window's) and runs the image encoder on up to ``batch`` of them at once, then each frame's
+prompts as :meth:`segment` does; its masks are those of one :meth:`segment` call per frame. Masks
+are thresholded on the device and come back to the host as one bool copy per frame (pinned,
+non-blocking on CUDA);
 :meth:`_PromptSegmenter.segment_many_on_device` leaves them on the device as bool tensors (for
 :func:`labelgen.labels_torch.compute_labels_torch`).
 
@@ -17,7 +18,8 @@ Preprocessing mirrors the SAM 2 transforms: RGB in [0, 1], resized (bilinear, an
 the model's square input (1024 for the released models), ImageNet mean/std; boxes (x0, y0, x0 + w, y0 + h) are rescaled
 to that square.
 
-EdgeTAM's RepViT-M1 encoder is built without timm: see :mod:`teachers.segment.repvit`.
+EdgeTAM's RepViT-M1 encoder is built without timm: see :mod:`teachers.segment.repvit` (the config
+glue) and :mod:`teachers.segment.repvit_model` (the network, imported when an EdgeTAM model loads).
 """
 
 from __future__ import annotations
@@ -29,10 +31,10 @@ from typing import Any, ClassVar, Mapping, Sequence
 import numpy as np
 
 from teachers.errors import ConfigError
-from teachers.base import MaskSet, Option, Segmenter, SegmentRequest, sha256_dir
+from teachers.base import MaskSet, Option, Segmenter, SegmentRequest
 from teachers.hf import load_pretrained, resolve_model_dir
 from teachers.imaging import IMAGENET_MEAN, IMAGENET_STD
-from teachers.segment.repvit import edgetam_config_dict, repvit_types
+
 
 def prompt_boxes(boxes: np.ndarray, height: int, width: int, input_size: int) -> np.ndarray:
     """(N, 4) x, y, w, h image pixels -> (N, 4) float32 x0, y0, x1, y1 in the square network input."""
@@ -98,31 +100,23 @@ class _PromptSegmenter(Segmenter):
 
     def __init__(self, device: str = "cpu", **options: Any) -> None:
         super().__init__(device, **options)
-        import torch
-
         self.box_batch = int(self.config["box_batch"])
         self.batch = int(self.config["batch"])
         self.model_dir = resolve_model_dir(str(self.config["model"]), self.name)
         self.model = self._load(self.model_dir).to(device).eval()
         self.input_size = int(self.model.config.prompt_encoder_config.image_size)
-        self._torch = torch
-        self._hash: str | None = None
 
     def _load(self, model_dir: Path) -> Any:
         import transformers
 
         return load_pretrained(getattr(transformers, self.model_class), model_dir, self.name)
 
-    def checkpoint_hashes(self) -> dict[str, str]:
-        if self._hash is None:
-            self._hash = sha256_dir(self.model_dir)
-        return {str(self.model_dir): self._hash}
-
     def _context(self) -> Any:
         """inference mode, with float16 autocast on CUDA."""
         import contextlib
 
-        torch = self._torch
+        import torch
+
         stack = contextlib.ExitStack()
         stack.enter_context(torch.inference_mode())
         on_cuda = torch.device(self.device).type == "cuda"
@@ -131,14 +125,16 @@ class _PromptSegmenter(Segmenter):
 
     def _embeddings(self, images: Sequence[np.ndarray]) -> list[list[Any]]:
         """One image-encoder pass over ``images``: per image, its per-level embeddings (1, C, h, w)."""
-        torch = self._torch
+        import torch
+
         pixels = torch.cat([preprocess(image, self.input_size, self.device) for image in images])
         levels = self.model.get_image_embeddings(pixels)
         return [[level[j : j + 1] for level in levels] for j in range(len(images))]
 
     def _logit_crops(self, request: SegmentRequest, embeddings: list[Any]) -> list[Any]:
         """Per box, the full-resolution mask logits cut to its region: (y1-y0, x1-x0) float32 device tensors."""
-        torch = self._torch
+        import torch
+
         height, width = request.image.shape[:2]
         boxes = torch.from_numpy(prompt_boxes(request.boxes, height, width, self.input_size)).to(self.device)
         crops: list[Any] = []
@@ -164,7 +160,8 @@ class _PromptSegmenter(Segmenter):
         """Per request, per box, its mask over its region as a bool tensor on the segmenter's device.
 
         The image encoder runs on up to ``batch`` frames at once (frames without boxes are
-        skipped), then each frame's boxes are prompted as in :meth:`segment`.
+        skipped), then each frame's boxes are prompted as in :meth:`segment`. (The masks are not
+        checked: :meth:`segment_many` checks the host copies.)
         """
         out: list[list[Any]] = [[] for _ in requests]
         todo = [i for i, request in enumerate(requests) if len(request)]
@@ -176,12 +173,12 @@ class _PromptSegmenter(Segmenter):
                     out[i] = [logits > 0 for logits in self._logit_crops(requests[i], frame_embeddings)]
         return out
 
-    def segment_many(self, requests: Sequence[SegmentRequest]) -> list[MaskSet]:
+    def _segment_many(self, requests: list[SegmentRequest]) -> list[MaskSet]:
         """:meth:`segment` of each request, with the image encoder batched over up to ``batch`` frames."""
         return [MaskSet.empty_flags(_masks_to_host(masks)) for masks in self.segment_many_on_device(requests)]
 
-    def segment(self, request: SegmentRequest) -> MaskSet:
-        return self.segment_many([request])[0]
+    def _segment(self, request: SegmentRequest) -> MaskSet:
+        return self._segment_many([request])[0]
 
 
 def _masks_to_host(masks: list[Any]) -> list[np.ndarray]:
@@ -211,12 +208,12 @@ class EdgeTamSegmenter(_PromptSegmenter):
     options = _prompt_options("yonigozlan/EdgeTAM-hf")
 
     def _load(self, model_dir: Path) -> Any:
-        from transformers import EdgeTamConfig, EdgeTamModel
+        from transformers import EdgeTamModel
 
-        repvit_types()  # registers the backbone's model type
+        from teachers.segment.repvit_model import edgetam_config
+
         try:
             raw = json.loads((model_dir / "config.json").read_text())
         except (OSError, ValueError) as exc:
             raise ConfigError(f"teacher '{self.name}': cannot read {model_dir / 'config.json'}: {exc}") from None
-        config = EdgeTamConfig.from_dict(edgetam_config_dict(raw))
-        return load_pretrained(EdgeTamModel, model_dir, self.name, config=config)
+        return load_pretrained(EdgeTamModel, model_dir, self.name, config=edgetam_config(raw))

@@ -24,7 +24,7 @@ class BoxSegmenter(Segmenter):
     description = "STAND-IN: the whole box as the mask (box-averaged depth baseline)"
     stand_in = True
 
-    def segment(self, request: SegmentRequest) -> MaskSet:
+    def _segment(self, request: SegmentRequest) -> MaskSet:
         masks = []
         for i in range(len(request)):
             x0, y0, x1, y1 = own = request.box_region(i)
@@ -39,7 +39,7 @@ class EllipseSegmenter(Segmenter):
     description = "STAND-IN: the ellipse inscribed in the box"
     stand_in = True
 
-    def segment(self, request: SegmentRequest) -> MaskSet:
+    def _segment(self, request: SegmentRequest) -> MaskSet:
         return MaskSet.empty_flags(
             [ellipse_mask(request.region_of(i), request.boxes[i]) for i in range(len(request))]
         )

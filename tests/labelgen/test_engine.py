@@ -16,11 +16,11 @@ import pytest
 
 from labelgen import engine
 from labelgen.errors import DataError
-from labelgen.labels import crops_are_cheaper, resize_depth, resize_depth_regions
+from labelgen.labels import crops_are_cheaper, resize_depth_regions, resize_depth_to_image
 from labelgen.mot import Sequence
 from labelgen.pipeline import RunConfig, label_sequence
 from labelgen.shard.writer import ShardWriter
-from labelgen.windows import Stitcher, plan_windows
+from labelgen.windows import Stitcher, plan_label_windows
 from teachers import registry
 from teachers.base import (
     DepthKind, DepthPrediction, DepthTeacher, FeatureMap, SegmentRequest, WindowInput,
@@ -46,7 +46,7 @@ class ShapedDepth(DepthTeacher):
         self.size, self.fail_at, self.delay, self.exc = size, fail_at, delay, exc
         self.calls: list[tuple[int, ...]] = []
 
-    def predict(self, window: WindowInput, features=()):
+    def _predict(self, window: WindowInput, features=()):
         self.calls.append(tuple(window.frames))
         if self.fail_at is not None and len(self.calls) == self.fail_at:
             raise self.exc or RuntimeError("teacher fell over")
@@ -69,13 +69,13 @@ class SlowEllipse(EllipseSegmenter):
         super().__init__()
         self.delay, self.fail_at, self.calls = delay, fail_at, 0
 
-    def segment(self, request):
+    def _segment(self, request):
         self.calls += 1
         if self.fail_at is not None and self.calls == self.fail_at:
             raise DataError("segmenter fell over", request.image_path)
         if self.delay:
             time.sleep(self.delay)
-        return super().segment(request)
+        return super()._segment(request)
 
 
 def make_1080p_sequence(root: Path, frames: int = 10, people: int = 32, seed: int = 0) -> Path:
@@ -170,18 +170,18 @@ def test_serial_and_overlapped_engines_write_identical_shards_on_a_1080p_sequenc
     with h5py.File(paths[True]) as f:
         assert f["instances/depth"].shape[0] == sum(len(hd_seq.frame_at(i).boxes) for i in range(hd_seq.num_frames))
         assert f["instances/depth"].shape[0] >= 30 * hd_seq.num_frames
-        assert len(f.attrs["window_scale"]) == len(plan_windows(hd_seq.num_frames, 4, 3))
+        assert len(f.attrs["window_scale"]) == len(plan_label_windows(hd_seq.num_frames, 4, 3))
 
 
 class CheckingDepth(FileDepth):
     """File depth that checks every image of every window against a fresh decode of its file:
     frames copied from the previous window, decoded ahead, or repeated to pad."""
 
-    def predict(self, window, features=()):
+    def _predict(self, window, features=()):
         for image, path in zip(window.images, window.image_paths):
             expected = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
             np.testing.assert_array_equal(image, expected, err_msg=str(path))
-        return super().predict(window, features)
+        return super()._predict(window, features)
 
 
 @pytest.mark.parametrize("overlap", [False, True])
@@ -199,7 +199,7 @@ def test_every_window_holds_its_own_frames(demo_seq, tmp_path, overlap, padded):
                    overlap=overlap)
     if padded:
         assert calls[-1] == (10, 10, 10, 10)
-    assert len(calls) == len(plan_windows(10, 4, 3, "pad" if padded else "cover"))
+    assert len(calls) == len(plan_label_windows(10, 4, 3, "pad" if padded else "cover"))
 
 
 # -- failures ------------------------------------------------------------------------------------
@@ -318,18 +318,18 @@ def test_keyboard_interrupt_aborts_cleanly(hd_seq, tmp_path, where):
 
 def test_no_more_than_max_windows_are_in_flight(hd_seq, tmp_path):
     """A fast teacher and a slow segmenter: the teacher runs ahead, but by at most max_windows."""
-    windows = plan_windows(hd_seq.num_frames, 3, 1)
+    windows = plan_label_windows(hd_seq.num_frames, 3, 1)
     segmented: list[int] = []
     ahead: list[tuple[int, int]] = []  # (window number, frames segmented when it reached the teacher)
 
     class Teacher(ShapedDepth):
-        def predict(self, window, features=()):
+        def _predict(self, window, features=()):
             ahead.append((len(self.calls), len(segmented)))
-            return super().predict(window, features)
+            return super()._predict(window, features)
 
     class Seg(SlowEllipse):
-        def segment(self, request):
-            out = super().segment(request)
+        def _segment(self, request):
+            out = super()._segment(request)
             segmented.append(1)
             return out
 
@@ -362,7 +362,7 @@ def test_depth_resized_in_the_boxes_only_equals_the_full_resize_cropped(source, 
     regions = np.stack([x0, y0, rng.integers(x0 + 1, width + 1), rng.integers(y0 + 1, height + 1)], 1)
     edges = [[0, 0, width, height], [0, 0, 1, 1], [width - 1, height - 1, width, height], [0, height - 3, width, height]]
     regions = np.concatenate([regions, edges]).astype(np.int32)
-    full = resize_depth(depth, width, height)
+    full = resize_depth_to_image(depth, width, height)
     crops = resize_depth_regions(depth, width, height, regions, crops=True)
     assert crops.shape == (height, width) and crops.dtype == np.float32
     for x0, y0, x1, y1 in regions.tolist():
@@ -395,7 +395,7 @@ def test_labels_from_the_boxes_only_equal_labels_from_the_full_map(hd_seq):
     masks = SlowEllipse().segment(
         SegmentRequest(image, frame.boxes.xywh, regions, frame.boxes.track_id, frame.image_path, hd_seq.path)
     )
-    full = compute_labels(resize_depth(disparity, 1920, 1080), depth.kind, regions, masks, frame.boxes.clipped)
+    full = compute_labels(resize_depth_to_image(disparity, 1920, 1080), depth.kind, regions, masks, frame.boxes.clipped)
     crops = compute_labels(
         resize_depth_regions(disparity, 1920, 1080, regions, crops=True), depth.kind, regions, masks, frame.boxes.clipped
     )
@@ -413,7 +413,7 @@ def test_the_frame_ring_holds_every_window_and_never_overwrites_one_in_flight():
         for t in range(1, 8):
             for s in range(1, t + 1):
                 for policy in ("cover", "pad"):
-                    windows = plan_windows(n, t, s, policy)
+                    windows = plan_label_windows(n, t, s, policy)
                     for max_windows in (2, 3, 5):
                         ring = engine.FrameRing(windows, (1,), max_windows)
                         assert ring.frames.shape[0] <= 2 * t + (max_windows - 1) * s + t * len(windows)

@@ -62,7 +62,7 @@ class _FailingSegmenter(Segmenter):
         super().__init__()
         self.fail_at, self.calls = fail_at, 0
 
-    def segment(self, request):
+    def _segment(self, request):
         self.calls += 1
         if self.calls == self.fail_at:
             raise DataError("boom", request.image_path)
@@ -118,8 +118,8 @@ class _FeatureDepth(FileDepth):
 
     feature_strides = {"code": 8.0}
 
-    def predict(self, window, features=()):
-        base = super().predict(window, ())
+    def _predict(self, window, features=()):
+        base = super()._predict(window, ())
         t, h, w = base.depth.shape
         data = np.stack([np.full((3, h // 8, w // 8), f, np.float32) for f in window.frames])
         return DepthPrediction(base.depth, base.kind, {"code": FeatureMap(data, 8.0)} if features else {})

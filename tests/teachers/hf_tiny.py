@@ -77,14 +77,13 @@ def sam2_config() -> Any:
 
 
 def edgetam_config() -> Any:
-    """A tiny EdgeTAM config whose vision backbone is teachers.segment.sam2's RepViT at tiny widths."""
+    """A tiny EdgeTAM config whose vision backbone is teachers.segment.repvit_model's RepViT at tiny widths."""
     from transformers import EdgeTamConfig, EdgeTamVisionConfig
 
-    from teachers.segment.repvit import repvit_types
+    from teachers.segment.repvit_model import RepVitBackboneConfig
 
-    repvit_config, _ = repvit_types()
     vision = EdgeTamVisionConfig(
-        backbone_config=repvit_config(**TINY_REPVIT),
+        backbone_config=RepVitBackboneConfig(**TINY_REPVIT),
         backbone_channel_list=TINY_REPVIT["embed_dim"][::-1],
         backbone_feature_sizes=SAM_FEATURE_SIZES,
         fpn_hidden_size=32,

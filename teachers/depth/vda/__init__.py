@@ -1,19 +1,7 @@
 """Video Depth Anything: labelgen's own implementation of the network and its long-video inference.
 
-``VideoDepthAnything`` (the torch module) is imported lazily, so that importing the adapter to
-list the teacher's options does not import torch.
+The adapter module :mod:`teachers.depth.vda.adapter` (what the registry names) imports no torch;
+the network is :class:`teachers.depth.vda.model.VideoDepthAnything` (``from teachers.depth.vda.model
+import VideoDepthAnything``), in a model module that imports torch at the top (the rule in
+:mod:`teachers.base`).
 """
-
-from __future__ import annotations
-
-from typing import Any
-
-__all__ = ["VideoDepthAnything"]
-
-
-def __getattr__(name: str) -> Any:
-    if name == "VideoDepthAnything":
-        from teachers.depth.vda.model import VideoDepthAnything
-
-        return VideoDepthAnything
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -6,8 +6,9 @@ Two modes decide how a sequence is covered:
   B <= 32) is one independent forward of the network. For the relative models the engine then
   aligns windows by a least-squares scale and shift over their overlapping frames and blends
   them; the metric models are not rescaled.
-* ``mode=official``: the official long-video algorithm (:mod:`teachers.depth.vda.long_video`). The adapter
-  sets ``aligns_windows = True`` and ``required_window = (32, 22)``; the engine calls
+* ``mode=official``: the official long-video algorithm (:mod:`teachers.depth.vda.long_video`). Its
+  contract (:meth:`VideoDepthAnythingTeacher.resolve`) has ``aligns_windows`` and
+  ``required_window = (32, 22)``; the engine calls
   :meth:`start_sequence` once per sequence and passes windows of exactly 32 frames starting at
   0, 22, 44, ... (the last one padded by repeating the last frame). The adapter substitutes
   keyframes into each window's input, fits the official scale and shift, cross-fades, and returns
@@ -30,6 +31,7 @@ the features of their own frames. Preprocessing follows the official video infer
 
 from __future__ import annotations
 
+import dataclasses
 import pickle
 import re
 import zipfile
@@ -40,6 +42,7 @@ import numpy as np
 
 from teachers.errors import ConfigError
 from teachers.base import (
+    DepthContract,
     DepthKind,
     DepthPrediction,
     DepthTeacher,
@@ -47,7 +50,6 @@ from teachers.base import (
     Option,
     TrainerClip,
     WindowInput,
-    sha256_file,
 )
 
 if TYPE_CHECKING:
@@ -95,6 +97,18 @@ class VideoDepthAnythingTeacher(DepthTeacher):
         "layer_4": 28.0,
     }
 
+    @classmethod
+    def resolve(cls, options: Mapping[str, Any]) -> DepthContract:
+        """Metric depth for a ``metric`` checkpoint, relative disparity otherwise; ``mode=official``
+        aligns its windows itself and needs windows of 32 frames 22 apart."""
+        official = (options.get("mode") or cls.options["mode"].default) == "official"
+        return dataclasses.replace(
+            super().resolve(options),
+            kind=DepthKind.METRIC if options.get("metric") else DepthKind.RELATIVE_DISPARITY,
+            aligns_windows=official,
+            required_window=(32, 22) if official else None,
+        )
+
     def __init__(self, device: str = "cpu", **options: Any) -> None:
         super().__init__(device, **options)  # options checked (and defaulted) by Teacher
         config = self.config
@@ -109,21 +123,14 @@ class VideoDepthAnythingTeacher(DepthTeacher):
         self.preprocess_on_device = choice == "device" or (choice == "auto" and self._torch_device.type == "cuda")
         self._input_size = int(config["input_size"])
         self._official = config["mode"] == "official"
-        self.kind = DepthKind.METRIC if config["metric"] else DepthKind.RELATIVE_DISPARITY
-        if self._official:
-            self.aligns_windows = True
-            self.required_window = (32, 22)
         self._aligner = LongVideoAligner(metric=bool(config["metric"]))
         self._model = _load_model(self._checkpoint, config["size"], self._torch_device)
-        self._sha256 = sha256_file(self._checkpoint)
-
-    def checkpoint_hashes(self) -> dict[str, str]:
-        return {str(self._checkpoint): self._sha256}
+        self.model_dir = self._checkpoint  # hashed for the provenance by Teacher.checkpoint_hashes
 
     def start_sequence(self) -> None:
         self._aligner.reset()
 
-    def predict(self, window: WindowInput, features: Sequence[str] = ()) -> DepthPrediction:
+    def _predict(self, window: WindowInput, features: tuple[str, ...]) -> DepthPrediction:
         """Depth (T, H, W) float32 at the frame size, and the requested feature maps (T, C, h, w)."""
         from teachers.transfer import to_host
 
@@ -142,17 +149,19 @@ class VideoDepthAnythingTeacher(DepthTeacher):
         maps (T, C, h, w; float16 on CUDA, float32 on CPU) as tensors on the teacher's device.
 
         In ``mode=official`` the cross-window alignment runs on the host (:mod:`teachers.depth.vda.long_video`),
-        so there the depth makes a round trip; in ``mode=engine`` nothing leaves the device.
+        so there the depth makes a round trip; in ``mode=engine`` nothing leaves the device. The
+        request is checked against the contract as :meth:`predict` checks it.
         """
         from teachers.transfer import to_device, to_host
 
-        depth, maps = self._predict_tensors(window, features)
+        names = self._check_request(len(window.images), features, "window")
+        depth, maps = self._predict_tensors(window, names)
         if self._official:
             depth = to_device(self._aligner.align(to_host([depth])[0]), self._torch_device)
         return depth, maps
 
     def _predict_tensors(
-        self, window: WindowInput, features: Sequence[str]
+        self, window: WindowInput, features: tuple[str, ...]
     ) -> "tuple[torch.Tensor, dict[str, torch.Tensor]]":
         """One window on the device: raw depth (T, H, W) float32 (not yet aligned in official mode)
         and the requested maps in their output dtype, all device tensors."""
@@ -167,15 +176,7 @@ class VideoDepthAnythingTeacher(DepthTeacher):
             prepare_frames_on_device,
         )
 
-        self.check_features(features)
-        frames, height, width = window.images.shape[:3]
-        if frames > self.max_window:
-            raise ConfigError(f"teacher 'vda': a window has at most {self.max_window} frames, got {frames}")
-        if self._official and frames != self.max_window:
-            raise ConfigError(
-                f"teacher 'vda': mode=official needs windows of exactly {self.max_window} frames "
-                f"(required_window), got {frames}"
-            )
+        height, width = window.images.shape[1:3]
         size = network_size(height, width, effective_input_size(height, width, self._input_size))
         if self.preprocess_on_device:
             inputs = prepare_frames_on_device(window.images, size, self._torch_device)
@@ -192,7 +193,7 @@ class VideoDepthAnythingTeacher(DepthTeacher):
         dtype = self._feature_dtype()
         return depth, {name: maps[name].to(dtype) for name in features}
 
-    def predict_trainer_clip(self, clip: TrainerClip, features: Sequence[str] = ()) -> DepthPrediction:
+    def _predict_trainer_clip(self, clip: TrainerClip, features: tuple[str, ...]) -> DepthPrediction:
         """Depth (T, H, W) at the trainer's input size, as DepTR-MOT computes it online.
 
         One forward over the whole clip of trainer input frames (T, 3, H, W) in [0, 1]
@@ -204,10 +205,7 @@ class VideoDepthAnythingTeacher(DepthTeacher):
         from teachers.depth.vda.long_video import run_window
         from teachers.depth.vda.preprocess import trainer_network_input
 
-        self.check_features(features)
-        frames, _, height, width = clip.images.shape
-        if frames > self.max_window:
-            raise ConfigError(f"teacher 'vda': a clip has at most {self.max_window} frames, got {frames}")
+        height, width = clip.images.shape[2:]
         inputs = trainer_network_input(to_device(clip.images, self._torch_device))
         depth, maps = run_window(self._model, inputs, (height, width), host=False)
         dtype = self._feature_dtype()

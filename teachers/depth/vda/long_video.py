@@ -8,7 +8,7 @@ The official ``infer_video_depth`` (re-implemented here from its description, no
   (already substituted) inputs at ``KEYFRAMES`` = 0, 12, 24..31: slot 0 is always frame 0, slot 1
   the frame at slot 12 of the previous window, slots 2..9 the same frames as without substitution;
 * every window is one forward; its depth is resized to the frame size;
-* from the second window on, a least-squares scale and shift (``fit_scale_shift``, float32) maps
+* from the second window on, a least-squares scale and shift (``fit_keyframe_scale_shift``, float32) maps
   the predictions at slots 0 and 1 onto the stored references (the first window's raw prediction
   of frame 0, and the aligned prediction of the previous slot-12 frame); the metric models skip
   the fit (scale 1, shift 0). Aligned values are clamped at 0;
@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from teachers.depth.vda.model import VideoDepthAnything
-from teachers.depth.vda.preprocess import effective_input_size, network_size, prepare_frames, resize_depth
+from teachers.depth.vda.preprocess import effective_input_size, network_size, prepare_frames, resize_depth_align_corners
 
 WINDOW = 32
 OVERLAP = 10
@@ -39,8 +39,12 @@ BLEND = 8  # cross-faded slots, 2..9
 FIT = OVERLAP - BLEND  # slots 0 and 1: the keyframes that fix scale and shift
 
 
-def fit_scale_shift(prediction: np.ndarray, target: np.ndarray) -> tuple[float, float]:
-    """Least-squares (scale, shift) with scale * prediction + shift ~ target, in float32; (1, 0) if degenerate."""
+def fit_keyframe_scale_shift(prediction: np.ndarray, target: np.ndarray) -> tuple[float, float]:
+    """Least-squares (scale, shift) with scale * prediction + shift ~ target, in float32; (1, 0) if degenerate.
+
+    The official fit of a window's keyframe slots onto their references: float32 normal
+    equations over every value, as the official code computes them (no finite-pixel filtering,
+    unlike the label engine's :func:`labelgen.windows.fit_overlap_scale_shift`)."""
     p = prediction.astype(np.float32).ravel()
     t = target.astype(np.float32).ravel()
     a00, a01, a11 = np.sum(p * p), np.sum(p), np.float32(p.size)
@@ -51,8 +55,8 @@ def fit_scale_shift(prediction: np.ndarray, target: np.ndarray) -> tuple[float, 
     return (a11 * b0 - a01 * b1) / det, (a00 * b1 - a01 * b0) / det
 
 
-def window_starts(num_frames: int) -> range:
-    """First frame of every official window of a num_frames-long video: 0, 22, 44, ... < num_frames."""
+def vda_window_starts(num_frames: int) -> range:
+    """First frame of every official VDA long-video window of a num_frames-long video: 0, 22, 44, ... < num_frames."""
     return range(0, num_frames, STRIDE)
 
 
@@ -97,7 +101,7 @@ class LongVideoAligner:
             if self.metric:
                 scale, shift = 1.0, 0.0
             else:
-                scale, shift = fit_scale_shift(raw[:FIT], np.stack(self.references))
+                scale, shift = fit_keyframe_scale_shift(raw[:FIT], np.stack(self.references))
             final = np.maximum(raw * scale + shift, 0).astype(np.float32, copy=False)
             self.references = [self.references[0], final[KEYFRAMES[1]].copy()]
             for i in range(BLEND):
@@ -129,7 +133,7 @@ def run_window(
     with torch.inference_mode():
         with inference_autocast(inputs.device, fp32):
             depth, maps = model(inputs[None], return_features=True)
-        depth = resize_depth(depth[0], frame_size)  # float32, outside autocast
+        depth = resize_depth_align_corners(depth[0], frame_size)  # float32, outside autocast
     if not host:
         return depth, maps
     from teachers.transfer import to_host
@@ -150,7 +154,7 @@ def infer_video_depth(
     size = network_size(height, width, effective_input_size(height, width, input_size))
     aligner = LongVideoAligner(metric=metric)
     depths: list[np.ndarray] = []
-    for start in window_starts(count):
+    for start in vda_window_starts(count):
         indices = np.minimum(np.arange(start, start + WINDOW), count - 1)
         inputs = aligner.prepare(prepare_frames(frames[indices], size).to(device))
         raw, _ = run_window(model, inputs, (height, width), fp32)

@@ -27,7 +27,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-PATCH_SIZE = 14
+from teachers.imaging import PATCH
+
 MAX_FRAMES = 32  # length of the temporal position encodings: the most frames one forward takes
 FEATURE_NAMES = ("layer_1", "layer_2", "layer_3", "layer_4")
 _PRETRAIN_GRID = 37  # 518 / 14: the patch grid the position embeddings were trained on
@@ -63,7 +64,7 @@ class PatchEmbed(nn.Module):
 
     def __init__(self, dim: int) -> None:
         super().__init__()
-        self.proj = nn.Conv2d(3, dim, kernel_size=PATCH_SIZE, stride=PATCH_SIZE)
+        self.proj = nn.Conv2d(3, dim, kernel_size=PATCH, stride=PATCH)
 
     def forward(self, x: Tensor) -> Tensor:
         return self.proj(x).flatten(2).transpose(1, 2)
@@ -161,7 +162,7 @@ class DinoV2Encoder(nn.Module):
         n, _, height, width = x.shape
         tokens = self.patch_embed(x)
         tokens = torch.cat([self.cls_token.expand(n, -1, -1).to(tokens.dtype), tokens], dim=1)
-        tokens = tokens + self.position_embedding(height // PATCH_SIZE, width // PATCH_SIZE).to(tokens.dtype)
+        tokens = tokens + self.position_embedding(height // PATCH, width // PATCH).to(tokens.dtype)
         taken = []
         for index, block in enumerate(self.blocks):
             tokens = block(tokens)
@@ -391,7 +392,7 @@ class TemporalDPTHead(nn.Module):
             path_1 = s.refinenet1(path_2, rn_1[part])
             out = F.interpolate(
                 s.output_conv1(path_1),
-                size=(rows * PATCH_SIZE, cols * PATCH_SIZE),
+                size=(rows * PATCH, cols * PATCH),
                 mode="bilinear",
                 align_corners=True,
             )
@@ -422,10 +423,10 @@ class VideoDepthAnything(nn.Module):
     def reassemble(self, images: Tensor) -> list[Tensor]:
         """Normalised images (N, 3, H, W) -> layer_1 .. layer_4 (N, C_i, h_i, w_i); frame by frame."""
         _, _, height, width = images.shape
-        if height % PATCH_SIZE or width % PATCH_SIZE:
-            raise ValueError(f"input height and width must be multiples of {PATCH_SIZE}, got {height}x{width}")
+        if height % PATCH or width % PATCH:
+            raise ValueError(f"input height and width must be multiples of {PATCH}, got {height}x{width}")
         tokens = self.pretrained(images, self.config.taps)
-        return self.head.reassemble(tokens, height // PATCH_SIZE, width // PATCH_SIZE)
+        return self.head.reassemble(tokens, height // PATCH, width // PATCH)
 
     def forward(self, clip: Tensor, return_features: bool = False) -> Tensor | tuple[Tensor, dict[str, Tensor]]:
         """Normalised clip (B, T, 3, H, W) -> depth (B, T, H, W) float32, >= 0.
@@ -437,7 +438,7 @@ class VideoDepthAnything(nn.Module):
         if frames > MAX_FRAMES:
             raise ValueError(f"a clip has at most {MAX_FRAMES} frames (the temporal encodings' length), got {frames}")
         maps = self.reassemble(clip.flatten(0, 1))
-        out = self.head(maps, frames, height // PATCH_SIZE, width // PATCH_SIZE)
+        out = self.head(maps, frames, height // PATCH, width // PATCH)
         depth = F.relu(F.interpolate(out, size=(height, width), mode="bilinear", align_corners=True))
         depth = depth.squeeze(1).unflatten(0, (batch, frames))
         if return_features:

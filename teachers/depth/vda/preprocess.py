@@ -26,8 +26,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from teachers.imaging import PATCH as PATCH_SIZE
-from teachers.imaging import network_size, normalised_input, normalised_input_torch
+from teachers.imaging import PATCH, network_size, normalised_input, normalised_input_torch
 from teachers.transfer import to_device
 
 __all__ = [
@@ -35,7 +34,7 @@ __all__ = [
     "network_size",
     "prepare_frames",
     "prepare_frames_on_device",
-    "resize_depth",
+    "resize_depth_align_corners",
     "trainer_network_input",
 ]
 
@@ -51,7 +50,7 @@ def effective_input_size(height: int, width: int, input_size: int = 518) -> int:
     ratio = max(height, width) / min(height, width)
     if ratio > _WIDEST_RATIO:
         input_size = int(input_size * 1.777 / ratio)
-        input_size = round(input_size / PATCH_SIZE) * PATCH_SIZE
+        input_size = round(input_size / PATCH) * PATCH
     return input_size
 
 
@@ -66,7 +65,7 @@ def prepare_frames_on_device(frames: np.ndarray, size: tuple[int, int], device: 
     return normalised_input_torch(to_device(frames, device), size)
 
 
-def resize_depth(depth: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+def resize_depth_align_corners(depth: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """Depth (T, h, w) -> float32 (T, H, W) for size (H, W): bilinear, align_corners=True."""
     return F.interpolate(depth[:, None].float(), size=size, mode="bilinear", align_corners=True)[:, 0]
 
@@ -76,7 +75,7 @@ def trainer_network_input(images: torch.Tensor) -> torch.Tensor:
     to the nearest multiple of 14 (Python ``round``: ties to even), resized bilinearly with
     ``align_corners=True``; no ImageNet normalisation. Unchanged when H, W are already multiples."""
     height, width = images.shape[-2:]
-    size = (round(height / PATCH_SIZE) * PATCH_SIZE, round(width / PATCH_SIZE) * PATCH_SIZE)
+    size = (round(height / PATCH) * PATCH, round(width / PATCH) * PATCH)
     if size == (height, width):
         return images
     return F.interpolate(images, size=size, mode="bilinear", align_corners=True)

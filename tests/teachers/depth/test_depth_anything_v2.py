@@ -142,7 +142,7 @@ def test_batching_does_not_change_the_result(model_dir: Path, teacher: DepthAnyt
 
 
 def test_unknown_feature_is_a_config_error(teacher: DepthAnythingV2Teacher) -> None:
-    with pytest.raises(ConfigError, match="unknown feature"):
+    with pytest.raises(ConfigError, match="offers no feature neck_9; it offers: neck_1, neck_2, neck_3, neck_4"):
         teacher.predict(window(frames(t=1)), features=["neck_9"])
 
 

@@ -175,7 +175,7 @@ def test_batching_does_not_change_the_result(checkpoints, teachers) -> None:
 
 def test_no_features_and_unknown_ones_are_refused(teachers) -> None:
     teacher = teachers["da-relative"]
-    assert dict(teacher.available_features()) == {}
+    assert dict(teacher.contract.features) == {}
     with pytest.raises(ConfigError, match="offers no feature neck_1"):
         teacher.predict(window(frames(t=1)), features=["neck_1"])
 
@@ -316,7 +316,7 @@ def test_unsupported_processor_and_bad_settings_are_config_errors() -> None:
 
 def test_kind_auto_from_config_without_loading(checkpoints) -> None:
     for name, folder in checkpoints.items():
-        assert HfDepthTeacher.resolve_kind({"model": str(folder), "kind": "auto"}) is CHECKPOINTS[name][4]
+        assert HfDepthTeacher.resolve({"model": str(folder), "kind": "auto"}).kind is CHECKPOINTS[name][4]
     assert kind_from_config({"model_type": "depth_anything"}) is DepthKind.RELATIVE_DISPARITY  # transformers' default
     assert kind_from_config({"model_type": "depth_anything", "depth_estimation_type": "metric"}) is DepthKind.METRIC
 
@@ -326,16 +326,16 @@ def test_kind_override(checkpoints) -> None:
     assert teacher.kind is DepthKind.METRIC
     assert teacher.predict(window(frames(t=1))).kind is DepthKind.METRIC
     given = {"model": "/no/such/dir", "kind": "relative_disparity"}  # no config read
-    assert HfDepthTeacher.resolve_kind(given) is DepthKind.RELATIVE_DISPARITY
+    assert HfDepthTeacher.resolve(given).kind is DepthKind.RELATIVE_DISPARITY
 
 
 def test_unknown_model_type_needs_an_explicit_kind(tmp_path: Path) -> None:
     (tmp_path / "config.json").write_text(json.dumps({"model_type": "depth_pro"}))
     with pytest.raises(ConfigError, match="model type 'depth_pro'.*pass kind=relative_disparity.*or kind=metric"):
-        HfDepthTeacher.resolve_kind({"model": str(tmp_path), "kind": "auto"})
+        HfDepthTeacher.resolve({"model": str(tmp_path), "kind": "auto"})
     with pytest.raises(ConfigError, match="pass kind="):
         HfDepthTeacher(model=str(tmp_path))
-    assert HfDepthTeacher.resolve_kind({"model": str(tmp_path), "kind": "metric"}) is DepthKind.METRIC
+    assert HfDepthTeacher.resolve({"model": str(tmp_path), "kind": "metric"}).kind is DepthKind.METRIC
     with pytest.raises(ConfigError, match="option kind='inches' must be one of auto, relative_disparity, metric"):
         build_depth(f"hf-depth:model={tmp_path},kind=inches")
 
@@ -366,7 +366,7 @@ def test_importing_the_module_imports_neither_torch_nor_transformers() -> None:
 def test_resolving_the_kind_imports_neither_torch_nor_transformers(checkpoints) -> None:
     code = (
         "import sys\nfrom teachers.depth.hf_depth import HfDepthTeacher\n"
-        f"print(HfDepthTeacher.resolve_kind({{'model': {str(checkpoints['zoedepth'])!r}}}).value)\n"
+        f"print(HfDepthTeacher.resolve({{'model': {str(checkpoints['zoedepth'])!r}}}).kind.value)\n"
         "assert not {'torch', 'transformers'} & set(sys.modules)"
     )
     root = Path(__file__).resolve().parents[3]

@@ -13,7 +13,7 @@ torch = pytest.importorskip("torch")
 
 import vda_recipe  # noqa: E402  (tests/teachers is on sys.path under pytest's default import mode)
 
-from teachers.depth.vda.long_video import fit_scale_shift, infer_video_depth, window_starts  # noqa: E402
+from teachers.depth.vda.long_video import fit_keyframe_scale_shift, infer_video_depth, vda_window_starts  # noqa: E402
 from teachers.depth.vda.model import CONFIGS, VideoDepthAnything  # noqa: E402
 from teachers.depth.vda.preprocess import effective_input_size, network_size, prepare_frames  # noqa: E402
 
@@ -121,22 +121,22 @@ def test_prepare_frames_normalises_channels_first() -> None:
     np.testing.assert_allclose(out[1, :, 5, 5].numpy(), -mean / std, rtol=1e-6)
 
 
-def test_fit_scale_shift_and_window_starts() -> None:
+def test_fit_keyframe_scale_shift_and_vda_window_starts() -> None:
     rng = np.random.default_rng(0)
     pred = rng.random((2, 5, 7), dtype=np.float32)
-    scale, shift = fit_scale_shift(pred, 3 * pred + 0.5)
+    scale, shift = fit_keyframe_scale_shift(pred, 3 * pred + 0.5)
     assert scale == pytest.approx(3, rel=1e-4) and shift == pytest.approx(0.5, abs=1e-4)
-    assert fit_scale_shift(np.ones((2, 3), np.float32), np.zeros((2, 3), np.float32)) == (1.0, 0.0)
-    assert list(window_starts(40)) == [0, 22]
-    assert list(window_starts(44)) == [0, 22]
-    assert list(window_starts(45)) == [0, 22, 44]
+    assert fit_keyframe_scale_shift(np.ones((2, 3), np.float32), np.zeros((2, 3), np.float32)) == (1.0, 0.0)
+    assert list(vda_window_starts(40)) == [0, 22]
+    assert list(vda_window_starts(44)) == [0, 22]
+    assert list(vda_window_starts(45)) == [0, 22, 44]
 
 
 def test_importing_the_package_and_adapter_does_not_import_torch() -> None:
     code = (
         "import sys, labelgen, teachers.depth.vda, teachers.depth.vda.adapter\n"
         "assert 'torch' not in sys.modules, 'torch imported'\n"
-        "from teachers.depth.vda import VideoDepthAnything\n"
+        "from teachers.depth.vda.model import VideoDepthAnything\n"
         "assert VideoDepthAnything.__name__ == 'VideoDepthAnything'\n"
     )
     subprocess.run([sys.executable, "-c", code], cwd=REPO, check=True)

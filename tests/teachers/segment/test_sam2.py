@@ -19,7 +19,8 @@ from labelgen.errors import ConfigError  # noqa: E402
 from teachers.base import SegmentRequest, sha256_dir  # noqa: E402
 from teachers.registry import build_segmenter  # noqa: E402
 from teachers.imaging import IMAGENET_MEAN, IMAGENET_STD  # noqa: E402
-from teachers.segment.repvit import REPVIT_M1, REPVIT_MODEL_TYPE, edgetam_config, repvit_types  # noqa: E402
+from teachers.segment.repvit import REPVIT_M1, REPVIT_MODEL_TYPE  # noqa: E402
+from teachers.segment.repvit_model import RepVitBackbone, RepVitBackboneConfig, edgetam_config  # noqa: E402
 from teachers.segment.sam2 import EdgeTamSegmenter, Sam2Segmenter, preprocess, prompt_boxes, upsample_crop  # noqa: E402
 
 S = hf_tiny.SAM_INPUT
@@ -180,7 +181,7 @@ def test_edgetam_rejects_backbones_it_cannot_build() -> None:
 
 
 def test_repvit_m1_features_have_edgetam_shapes() -> None:
-    config_class, model_class = repvit_types()
+    config_class, model_class = RepVitBackboneConfig, RepVitBackbone
     model = model_class(config_class()).eval()
     with torch.no_grad():
         features = model(torch.zeros(1, 3, 128, 128)).last_hidden_state
@@ -190,7 +191,7 @@ def test_repvit_m1_features_have_edgetam_shapes() -> None:
 def test_repvit_matches_timm_when_timm_is_importable() -> None:
     timm = pytest.importorskip("timm", reason="timm needs torchvision, which this project does not install")
     reference = timm.create_model("repvit_m1", pretrained=False, features_only=True, out_indices=(0, 1, 2, 3)).eval()
-    config_class, model_class = repvit_types()
+    config_class, model_class = RepVitBackboneConfig, RepVitBackbone
     ours = model_class(config_class()).eval()
     assert list(ours.timm_model.state_dict()) == list(reference.state_dict())
     ours.timm_model.load_state_dict(reference.state_dict())
@@ -215,7 +216,7 @@ def test_edgetam_loads_a_timm_wrapper_checkpoint(timm_backbone: dict, tmp_path: 
     """A checkpoint whose config names a timm RepViT-M1 loads into the built-in RepViT with every weight used."""
     from transformers import EdgeTamConfig, EdgeTamModel, EdgeTamVisionConfig
 
-    config_class, _ = repvit_types()
+    config_class = RepVitBackboneConfig
     vision = EdgeTamVisionConfig(
         backbone_config=config_class(),
         backbone_channel_list=REPVIT_M1["embed_dim"][::-1],
