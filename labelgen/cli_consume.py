@@ -33,11 +33,11 @@ def _check_boxes(shard, row: int) -> None:
     fails on those with an internal error)."""
     import numpy as np
 
-    from labelgen.shard.reader import image_size
+    from labelgen.shard.reader import shard_image_size
 
     if not 0 <= row < shard.num_frames:
         return  # plot_frame says so
-    width, height = image_size(shard.attrs, shard.path)
+    width, height = shard_image_size(shard.attrs, shard.path)
     box = np.asarray(shard.frame_instances(row)["box"], np.float64).reshape(-1, 4)
     bad = ~np.all(np.isfinite(box), axis=1)
     with np.errstate(invalid="ignore"):

@@ -81,7 +81,7 @@ from torch.utils.data import Dataset
 
 from labelgen.augment import Plan, Transform, resize_image
 from labelgen.errors import ConfigError, ShardError
-from labelgen.shard.reader import ImageRoot, find_sequence_dir, image_size
+from labelgen.shard.reader import ImageRoot, find_sequence_dir, shard_image_size
 from labelgen.labels import normalise
 from labelgen.mot.images import load_rgb
 from labelgen.shard.reader import decode_feature, open_shard, read_dataset
@@ -95,8 +95,10 @@ IMAGE_DTYPES = ("uint8", "float32")
 TARGET_FORMATS = ("labelgen", "dfine")
 
 
-def window_starts(num_frames: int, window: int, stride: int, short: str = "whole") -> list[tuple[int, int]]:
-    """(start row, length) of each window of a sequence of ``num_frames`` frames."""
+def plan_training_windows(num_frames: int, window: int, stride: int, short: str = "whole") -> list[tuple[int, int]]:
+    """(start row, length) of each training window over a sequence of ``num_frames`` shard rows:
+    full windows only, every ``stride`` rows (a short sequence is one whole window or skipped).
+    Not the label engine's windows, :func:`labelgen.windows.plan_label_windows`."""
     if window < 1 or stride < 1:
         raise ConfigError(f"window and stride must be >= 1, got window={window}, stride={stride}")
     if short not in SHORT_POLICIES:
@@ -159,7 +161,7 @@ class ShardIndex:
                 sequence=shard.sequence,
                 depth_kind=shard.depth_kind,
                 norm=shard.norm,
-                image_size=image_size(attrs, shard.path),
+                image_size=shard_image_size(attrs, shard.path),
                 frame=frames["frame"],
                 image=tuple(str(s) for s in frames["image"]),
                 instance_start=frames["instance_start"],
@@ -262,7 +264,7 @@ class ShardWindowDataset(Dataset):
         rows = [
             (s, start, length)
             for s, idx in enumerate(self.shards)
-            for start, length in window_starts(idx.num_frames, window, stride, short)
+            for start, length in plan_training_windows(idx.num_frames, window, stride, short)
         ]
         self._windows = np.asarray(rows, np.int64).reshape(-1, 3)  # (windows, 3): shard, start, length
         self._files: dict[int, h5py.File] = {}

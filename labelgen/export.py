@@ -51,7 +51,7 @@ import numpy as np
 from labelgen.atomic import atomic_write
 from labelgen.errors import ConfigError, ShardError
 from labelgen.mot.boxes import MOT_CLASSES
-from labelgen.shard.reader import Shard, image_size, open_shard
+from labelgen.shard.reader import Shard, open_shard, shard_image_size
 
 INVALID_DEPTH = 0.0  # ``depth`` / ``depth_norm`` written where the value is not valid
 MIXED = "mixed"  # info.depth_kind / info.profile when sequences differ
@@ -147,7 +147,7 @@ def _sequence_info(shard: Shard) -> dict[str, Any]:
 
 
 def _add_shard(shard: Shard, images: list[dict], annotations: list[dict], classes: set[int]) -> None:
-    width, height = image_size(shard.attrs, shard.path)
+    width, height = shard_image_size(shard.attrs, shard.path)
     frames = shard.frames
     inst = shard.instances
     # open_shard checked this already; an export must never invent or drop annotations

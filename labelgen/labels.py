@@ -59,7 +59,7 @@ class InstanceLabels:
         check_array("InstanceLabels.flags", self.flags, ("N",), np.uint8, dims)
 
 
-def resize_depth(depth: np.ndarray, width: int, height: int) -> np.ndarray:
+def resize_depth_to_image(depth: np.ndarray, width: int, height: int) -> np.ndarray:
     """(h, w) float32 -> (height, width) float32, bilinear; unchanged if already that size."""
     if depth.shape == (height, width):
         return depth.astype(np.float32, copy=False)
@@ -89,10 +89,10 @@ def _linear_taps(source: int, target: int) -> tuple[np.ndarray, np.ndarray, np.n
 def resize_depth_regions(
     depth: np.ndarray, width: int, height: int, regions: np.ndarray, crops: bool | None = None
 ) -> np.ndarray:
-    """:func:`resize_depth` computed only where it is read: inside ``regions`` ((N, 4) int32
+    """:func:`resize_depth_to_image` computed only where it is read: inside ``regions`` ((N, 4) int32
     x0, y0, x1, y1 on the (height, width) grid, as :func:`compute_labels` takes them).
 
-    Returns an (height, width) float32 map equal to ``resize_depth(depth, width, height)`` (to
+    Returns an (height, width) float32 map equal to ``resize_depth_to_image(depth, width, height)`` (to
     float32 rounding, ~1e-7 relative) on every pixel of every region and 0 elsewhere. Each region
     is interpolated separably from the teacher-resolution rows and columns it needs. Per region
     that costs a fixed ~25 us plus ~2 ns per pixel, against ~0.5 ns per pixel of the whole frame
@@ -103,7 +103,7 @@ def resize_depth_regions(
     if crops is None:
         crops = crops_are_cheaper(regions, width, height)
     if not crops or depth.shape == (height, width):
-        return resize_depth(depth, width, height)
+        return resize_depth_to_image(depth, width, height)
     depth = depth.astype(np.float32, copy=False)
     col0, col1, col_w0, col_w1 = _linear_taps(depth.shape[1], width)
     row0, row1, row_w0, row_w1 = _linear_taps(depth.shape[0], height)

@@ -325,7 +325,7 @@ def _linear_taps(out_len: int, in_len: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def resize_depth_torch(depth: "torch.Tensor", width: int, height: int) -> "torch.Tensor":
-    """:func:`labelgen.labels.resize_depth` on the tensor's device: (h, w) -> (height, width) float32,
+    """:func:`labelgen.labels.resize_depth_to_image` on the tensor's device: (h, w) -> (height, width) float32,
     cv2's bilinear (half-pixel centres, no antialiasing), unchanged if already that size."""
     import torch
 

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Iterator
 import numpy as np
 
 from labelgen.errors import ShardError
-from labelgen.shard.reader import ImageRoot, find_sequence_dir, image_size
+from labelgen.shard.reader import ImageRoot, find_sequence_dir, shard_image_size
 from labelgen.labels import FLAG_NAMES
 from labelgen.shard.reader import Shard, open_shard
 from teachers.base import DepthKind
@@ -97,7 +97,7 @@ def plot_frame(
     with _opened(shard) as sh:
         if not 0 <= frame_index < sh.num_frames:
             raise ShardError(f"{sh.path}: no frame row {frame_index} (the shard has rows 0..{sh.num_frames - 1})")
-        img_w, img_h = image_size(sh.attrs, sh.path)
+        img_w, img_h = shard_image_size(sh.attrs, sh.path)
         inst = sh.frame_instances(frame_index)
         depth_norm = sh.normalised_depth(inst["depth"])
         image, note = _load_image(sh, frame_index, image_root)

@@ -44,8 +44,10 @@ class Window:
         return self.indices[0]
 
 
-def plan_windows(num_frames: int, window: int, stride: int, policy: str = "cover") -> list[Window]:
-    """Windows of ``window`` frames every ``stride`` frames covering ``num_frames`` frames."""
+def plan_label_windows(num_frames: int, window: int, stride: int, policy: str = "cover") -> list[Window]:
+    """The label engine's teacher calls over a sequence: windows of ``window`` frames every
+    ``stride`` frames covering all ``num_frames`` frames (``policy`` "cover" or "pad", above).
+    Not the training Dataset's windows, :func:`labelgen.dataset.plan_training_windows`."""
     if window < 1 or stride < 1:
         raise ConfigError(f"window and stride must be >= 1, got window={window}, stride={stride}")
     if stride > window:
@@ -118,8 +120,11 @@ class FrameCache:
             self._pool.shutdown(wait=True, cancel_futures=True)
 
 
-def fit_scale_shift(source: np.ndarray, target: np.ndarray) -> tuple[float, float]:
-    """Least-squares ``s, t`` minimising ``sum((s * source + t - target) ** 2)`` over finite pixels."""
+def fit_overlap_scale_shift(source: np.ndarray, target: np.ndarray) -> tuple[float, float]:
+    """Least-squares ``s, t`` minimising ``sum((s * source + t - target) ** 2)`` over finite pixels:
+    the :class:`Stitcher`'s fit of a new window onto the frames already stitched where they
+    overlap (float64, centred; a constant source gives scale 1). Not VDA's official float32 fit,
+    :func:`teachers.depth.vda.long_video.fit_keyframe_scale_shift`."""
     valid = np.isfinite(source) & np.isfinite(target)
     x = source[valid].astype(np.float64)
     y = target[valid].astype(np.float64)
@@ -185,7 +190,7 @@ class Stitcher:
                 grid = np.ix_(*grid_indices(prediction.depth.shape, self.fit_grid))
                 source = np.stack([raw[i][grid] for i in overlap])
                 target = np.stack([self._depth[i][grid] for i in overlap])
-            scale, shift = fit_scale_shift(source, target)
+            scale, shift = fit_overlap_scale_shift(source, target)
         self.scales.append(scale)
         self.shifts.append(shift)
         for position, index in enumerate(overlap):

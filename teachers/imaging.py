@@ -15,7 +15,7 @@ import numpy as np
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406])
 IMAGENET_STD = np.array([0.229, 0.224, 0.225])
-PATCH = 14  # DINOv2 patch size
+PATCH = 14  # DINOv2 patch size, in pixels: the one patch-size constant of the ViT teachers (VDA, DAv2)
 
 
 def multiple_of(value: float, multiple: int, minimum: int) -> int:

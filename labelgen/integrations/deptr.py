@@ -35,7 +35,9 @@ from labelgen.alignment import DEPTR_ALIGNMENT, cosine_alignment_loss
 from labelgen.errors import ConfigError, ShardError
 from labelgen.mot.images import load_rgb
 from labelgen.profiles.deptr_mot import PROFILE, check_input_name, trainer_boxes, trainer_frames
-from labelgen.shard.reader import ImageRoot, decode_feature, find_sequence_dir, image_size, open_shard, read_dataset
+from labelgen.shard.reader import (
+    ImageRoot, decode_feature, find_sequence_dir, open_shard, read_dataset, shard_image_size,
+)
 
 # Their ``depth_fea`` list: index i holds layer_{i+1}; the alignment loss reads indexes 1..3.
 DEPTH_FEA_LAYERS = ("layer_1", "layer_2", "layer_3", "layer_4")
@@ -206,7 +208,7 @@ class DeptrClipDataset(Dataset):
             if absent:
                 raise ShardError(f"{shard.path}: trainer/{self.trainer_input} has no {' or '.join(absent)}")
             attrs = shard.attrs
-            size = image_size(attrs, shard.path)
+            size = shard_image_size(attrs, shard.path)
             if self.trainer_input == "native" and trainer.input_hw != (size[1], size[0]):
                 raise ShardError(f"{shard.path}: trainer input native is {trainer.input_hw}, the images are {size[1]}x{size[0]}")
             names: set[str] = set()

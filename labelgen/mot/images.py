@@ -101,7 +101,7 @@ def _decode_cv2(
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
-def image_size(path: Path) -> tuple[int, int]:
+def image_file_size(path: Path) -> tuple[int, int]:
     """(width, height) of an image, decoding it."""
     image = load_rgb(path)
     return image.shape[1], image.shape[0]

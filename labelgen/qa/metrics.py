@@ -27,7 +27,7 @@ from labelgen.errors import ShardError
 from labelgen.labels import FLAG_EMPTY_MASK, FLAG_NAMES
 from labelgen.mot.boxes import pixel_regions
 from labelgen.qa.stats import TopK, average_ranks, json_float, pearson
-from labelgen.shard.reader import Shard, decode_feature, image_size, open_shard
+from labelgen.shard.reader import Shard, decode_feature, open_shard, shard_image_size
 
 TOP_K = 20  # outliers kept per criterion (per sequence and per dataset)
 WORST_TRACKS = 5  # track series kept for the "worst tracks over time" plot
@@ -203,11 +203,11 @@ def window_regions(num_frames: int, window: int, stride: int, count: int) -> lis
     """Start rows of the ``count`` stored windows over ``num_frames`` frames (each window's region
     runs to the next one's start), rebuilt as labelgen.windows plans them, or None."""
     from labelgen.errors import ConfigError
-    from labelgen.windows import plan_windows
+    from labelgen.windows import plan_label_windows
 
     for policy in ("cover", "pad"):
         try:
-            planned = plan_windows(num_frames, window, stride, policy)
+            planned = plan_label_windows(num_frames, window, stride, policy)
         except (ConfigError, ValueError):
             return None
         if len(planned) == count:
@@ -241,7 +241,7 @@ def _analyse(shard: Shard, feature_frames: int) -> tuple[SequenceQA, ShardValues
     kind = shard.depth_kind
     low, high = shard.norm
     span = high - low if np.isfinite(high - low) and high > low else np.nan
-    width, height = image_size(attrs, shard.path)
+    width, height = shard_image_size(attrs, shard.path)
     inst = shard.instances
     frames = shard.frames
     counts_per_frame = np.asarray(frames["instance_count"], np.int64)

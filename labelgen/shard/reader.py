@@ -20,6 +20,7 @@ import h5py
 import numpy as np
 
 from labelgen.errors import ShardError
+from labelgen.shard.hdf5 import open_hdf5
 from labelgen.shard.validate import structure_errors
 from teachers.base import DepthKind
 
@@ -116,13 +117,6 @@ def decode_feature(h5: h5py.Group, name: str, selection: Any = ()) -> np.ndarray
     return out
 
 
-def _open_h5(path: Path) -> h5py.File:
-    try:
-        return h5py.File(path, "r")
-    except OSError as exc:  # FileNotFoundError, IsADirectoryError, not HDF5, truncated
-        raise ShardError(f"{path}: cannot open as HDF5: {exc}") from None
-
-
 def check_open(path: Path, h5: h5py.File) -> None:
     """Raise one ShardError if the open file ``h5`` fails the structural check."""
     errors = structure_errors(h5, complete=False)
@@ -185,7 +179,7 @@ class Shard:
 
     def __init__(self, path: Path, check: bool = True) -> None:
         self.path = Path(path)
-        self._file = _open_h5(self.path)
+        self._file = open_hdf5(self.path)
         if check:
             try:
                 check_open(self.path, self._file)
@@ -482,7 +476,7 @@ def find_sequence_dir(sequence: str, source: str | None, image_root: ImageRoot =
     return None
 
 
-def image_size(attrs: Mapping[str, Any], path: str | Path) -> tuple[int, int]:
+def shard_image_size(attrs: Mapping[str, Any], path: str | Path) -> tuple[int, int]:
     """(width, height) in pixels from a shard's ``image_size`` attribute."""
     size = attrs.get("image_size")
     if size is None or len(size) != 2:

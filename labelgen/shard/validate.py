@@ -28,6 +28,9 @@ from typing import Any
 import h5py
 import numpy as np
 
+from labelgen.errors import ShardError
+from labelgen.shard.hdf5 import open_hdf5
+from labelgen.labels import FLAG_EMPTY_MASK, FLAG_NAMES
 from schemas import load_schema
 
 # What h5py raises on a damaged file: OSError for failed reads (checksum, filter, truncation),
@@ -46,6 +49,7 @@ PROFILE_GROUPS = ("clips", "trainer")
 # is present must still have its type.
 READER_ATTRS = ("schema_version", "depth_kind", "depth_norm_low", "depth_norm_high", "image_size")
 READER_PROFILE_ATTRS = ("clip_length", "clip_interval", "trainer_inputs")
+KNOWN_FLAGS = sum(FLAG_NAMES)  # every bit labelgen.labels defines (0-2); any other is an error
 
 # --deep plausibility limits (schemas/shard_v2.md, "Validation")
 METRIC_MAX = 1e4  # metres: a metric depth d must satisfy 0 < d < METRIC_MAX (labels), 0 <= d (maps)
@@ -508,11 +512,11 @@ def _check_contents(f: h5py.File, inst: dict[str, np.ndarray], frames: dict[str,
         or np.any((np.abs(sums - 1) > HIST_TOLERANCE) & (np.abs(sums) > 1e-6))
     ):
         errors.append("instances/depth_hist rows must be non-negative and sum to 1 (or 0 without valid depth)")
-    if np.any(inst["flags"] & ~np.uint8(0b111)):
-        errors.append("instances/flags uses bits other than 0-2")
+    if np.any(inst["flags"] & ~np.uint8(KNOWN_FLAGS)):
+        errors.append(f"instances/flags uses bits other than 0-{KNOWN_FLAGS.bit_length() - 1}")
     if np.any(inst["mask_pixels"] < 0):
         errors.append("instances/mask_pixels has negative counts")
-    empty = (inst["flags"] & 1).astype(bool)
+    empty = (inst["flags"] & FLAG_EMPTY_MASK).astype(bool)
     if np.any(empty != (inst["mask_pixels"] == 0)):
         errors.append("instances/flags bit 0 (empty mask) must be set exactly where mask_pixels == 0")
     box = inst["box"]
@@ -783,9 +787,9 @@ def validate_shard(path: str | Path, deep: bool = False) -> list[str]:
     """
     path = Path(path)
     try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        return [f"cannot open as HDF5: {exc}"]
+        f = open_hdf5(path)
+    except ShardError as exc:
+        return [str(exc)]
     with f:
         errors = structure_errors(f)
         if errors:

@@ -9,7 +9,7 @@ import cv2
 import h5py
 import numpy as np
 
-from labelgen.labels import QUANTILES, InstanceLabels
+from labelgen.labels import FLAG_EMPTY_MASK, QUANTILES, InstanceLabels
 from labelgen.mot.boxes import Boxes
 from labelgen.shard.writer import ShardWriter
 from teachers.base import DepthKind
@@ -54,7 +54,7 @@ def write_shard(
             values[rng.uniform(size=n) < 0.15] = np.nan
             quantiles = np.sort(values[:, None] + rng.normal(0, 1, (n, QUANTILES)), axis=1).astype(np.float32)
             flags = (rng.integers(0, 8, n) * (rng.uniform(size=n) < 0.4)).astype(np.uint8)
-            mask_pixels = np.where(flags & 1, 0, rng.integers(1, 500, n)).astype(np.int32)
+            mask_pixels = np.where(flags & FLAG_EMPTY_MASK, 0, rng.integers(1, 500, n)).astype(np.int32)
             labels = InstanceLabels(
                 depth=values,
                 depth_median=(values + 0.5).astype(np.float32),

@@ -9,7 +9,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from consume_shards import read_all, write_images, write_shard
-from labelgen.dataset import ShardWindowDataset, collate_windows, window_starts
+from labelgen.dataset import ShardWindowDataset, collate_windows, plan_training_windows
 from labelgen.errors import ConfigError, ShardError
 from labelgen.labels import normalise
 from labelgen.shard.validate import validate_shard
@@ -39,15 +39,15 @@ def test_helper_shards_follow_the_schema(shard_set):
         (5, 1, 3, "whole", [(0, 1), (3, 1)]),
     ],
 )
-def test_window_starts(frames, window, stride, short, expected):
-    assert window_starts(frames, window, stride, short) == expected
+def test_plan_training_windows(frames, window, stride, short, expected):
+    assert plan_training_windows(frames, window, stride, short) == expected
 
 
-def test_window_starts_rejects_bad_settings():
+def test_plan_training_windows_rejects_bad_settings():
     with pytest.raises(ConfigError, match="window and stride must be >= 1"):
-        window_starts(5, 0, 1)
+        plan_training_windows(5, 0, 1)
     with pytest.raises(ConfigError, match="short-sequence policy 'pad'"):
-        window_starts(5, 2, 1, "pad")
+        plan_training_windows(5, 2, 1, "pad")
 
 
 @pytest.mark.parametrize("window, stride, short", [(2, 1, "whole"), (4, 2, "whole"), (4, 2, "skip")])
@@ -56,7 +56,7 @@ def test_windows_stay_inside_sequences(shard_set, window, stride, short):
     expected = [
         (seq, start, length)
         for seq, frames in (("SEQ-A", 7), ("SEQ-B", 3), ("SEQ-C", 1))
-        for start, length in window_starts(frames, window, stride, short)
+        for start, length in plan_training_windows(frames, window, stride, short)
     ]
     got = []
     for i in range(len(ds)):

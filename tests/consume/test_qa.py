@@ -17,6 +17,7 @@ import pytest
 from click.testing import CliRunner
 
 from labelgen.cli import main
+from labelgen.labels import FLAG_EMPTY_MASK
 from labelgen.pipeline import RunConfig, run_dataset
 from labelgen.qa.metrics import METRICS
 from labelgen.qa.stats import Reservoir, TopK, spearman
@@ -103,7 +104,7 @@ def test_demo_numbers_match_independent_values(demo, demo_report):
     m = q["metrics"]
     df, attrs = read_table(demo["default"])
     assert m["instances"] == len(df) == 216 and m["frames"] == 24
-    assert m["empty_mask_rate"] == pytest.approx(np.mean(df["flags"] & 1))
+    assert m["empty_mask_rate"] == pytest.approx(np.mean((df["flags"] & FLAG_EMPTY_MASK) != 0))
     assert m["no_depth_rate"] == pytest.approx(np.mean(~np.isfinite(df["depth"])))
     # temporal: from the exact truth (mean true depth over the visible mask), not the shard
     truth = truth_labels(demo["seq_dir"])
@@ -271,7 +272,7 @@ def test_injected_faults_are_caught_by_their_criterion_and_fail_on(demo, demo_re
     e = sequence(summary, "EMPTY")
     assert e["metrics"]["empty_mask_rate"] == pytest.approx(int(0.3 * 216) / 216)
     empty_ds = next(ds for ds in summary["datasets"] if ds["name"] == "inject/EMPTY")
-    assert len(empty_ds["outliers"]["empty_mask"]) == 20 and all(r["flags"] & 1 for r in empty_ds["outliers"]["empty_mask"])
+    assert len(empty_ds["outliers"]["empty_mask"]) == 20 and all(r["flags"] & FLAG_EMPTY_MASK for r in empty_ds["outliers"]["empty_mask"])
     parse_report(out / "report.html")  # still a valid page, with the broken cells marked
     assert 'class="n bad"' in (out / "report.html").read_text()
 
@@ -324,7 +325,7 @@ def test_feature_maps_norms_and_nonfinite(shard_set, tmp_path):
     assert layers["layer_2"]["norm_mean"] == pytest.approx(norms.mean(), rel=1e-6)
     assert layers["layer_2"]["frames_read"] == 7 and layers["layer_2"]["nan"] == 0
     assert q["metrics"]["feature_nonfinite"] == 0
-    assert q["metrics"]["empty_mask_rate"] == pytest.approx(np.mean(df["flags"] & 1))
+    assert q["metrics"]["empty_mask_rate"] == pytest.approx(np.mean((df["flags"] & FLAG_EMPTY_MASK) != 0))
     assert q["metrics"]["no_depth_rate"] == pytest.approx(np.mean(~np.isfinite(df["depth"])))
     parse_report(out / "report.html")
     broken = tmp_path / "NANFEAT.h5"

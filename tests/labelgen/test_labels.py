@@ -13,7 +13,7 @@ from labelgen.labels import (
     histograms,
     norm_constants,
     normalise,
-    resize_depth,
+    resize_depth_to_image,
 )
 from teachers.base import DepthKind, MaskSet
 
@@ -128,7 +128,7 @@ def test_normalise_and_constants():
 
 def test_resize_depth_to_image_grid():
     small = np.array([[1, 1], [3, 3]], np.float32)
-    big = resize_depth(small, 4, 4)
+    big = resize_depth_to_image(small, 4, 4)
     assert big.shape == (4, 4) and big.dtype == np.float32
     assert big[0, 0] == pytest.approx(1.0) and big[-1, -1] == pytest.approx(3.0)
 

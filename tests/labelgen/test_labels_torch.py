@@ -10,7 +10,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from labelgen.labels import QUANTILES, compute_labels, norm_sample, resize_depth  # noqa: E402
+from labelgen.labels import FLAG_EMPTY_MASK, QUANTILES, compute_labels, norm_sample, resize_depth_to_image  # noqa: E402
 from labelgen.labels_torch import PaddedMasks, compute_labels_torch, norm_sample_torch, resize_depth_torch  # noqa: E402
 from teachers.base import DepthKind, MaskSet  # noqa: E402
 
@@ -81,7 +81,7 @@ def test_random_frames_match_numpy(kind: DepthKind, keep_overlaps: bool) -> None
         got = compute_labels_torch(depth, kind, regions, masks, clipped, keep_overlaps)
         assert_same_labels(got, want)
         if n > 4:
-            assert (want.flags & 1).any()  # the frame has empty masks
+            assert (want.flags & FLAG_EMPTY_MASK).any()  # the frame has empty masks
             assert np.isnan(want.depth[1]) == (kind is DepthKind.METRIC)  # the all-zero box
 
 
@@ -160,7 +160,7 @@ def test_resize_and_norm_sample_match_numpy() -> None:
     for (h, w), (height, width) in [((37, 66), (1080, 1920)), ((518, 924), (1080, 1920)), ((300, 200), (90, 160)),
                                     ((50, 50), (50, 50)), ((1, 8), (4, 16))]:
         small = rng.uniform(0.1, 50, (h, w)).astype(np.float32)
-        want = resize_depth(small, width, height)
+        want = resize_depth_to_image(small, width, height)
         got = resize_depth_torch(torch.from_numpy(small), width, height).numpy()
         assert got.shape == want.shape
         np.testing.assert_allclose(got, want, rtol=RTOL, atol=0)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from labelgen.errors import ConfigError
-from labelgen.windows import FrameCache, Stitcher, fit_scale_shift, plan_windows
+from labelgen.windows import FrameCache, Stitcher, fit_overlap_scale_shift, plan_label_windows
 from teachers.base import DepthKind, DepthPrediction
 
 
@@ -12,7 +12,7 @@ from teachers.base import DepthKind, DepthPrediction
 @pytest.mark.parametrize("b", [1, 2, 4, 5, 8, 32])
 def test_cover_windows_cover_every_frame(n, b):
     for s in range(1, b + 1):
-        windows = plan_windows(n, b, s)
+        windows = plan_label_windows(n, b, s)
         covered = sorted({i for w in windows for i in w.indices})
         assert covered == list(range(n))
         assert windows[-1].indices[-1] == n - 1  # the last window ends at the last frame
@@ -27,7 +27,7 @@ def test_cover_windows_cover_every_frame(n, b):
 
 
 def test_pad_windows_follow_the_official_stepping():
-    windows = plan_windows(40, 32, 22, policy="pad")
+    windows = plan_label_windows(40, 32, 22, policy="pad")
     assert [w.start for w in windows] == [0, 22]
     assert windows[1].indices[-1] == 39 and len(windows[1].indices) == 32
     assert windows[1].indices[17:] == (39,) * 15  # frames 22..39 then the last frame repeated
@@ -35,25 +35,25 @@ def test_pad_windows_follow_the_official_stepping():
 
 def test_bad_window_settings_are_clear_errors():
     with pytest.raises(ConfigError, match="stride 5 > window 4"):
-        plan_windows(10, 4, 5)
+        plan_label_windows(10, 4, 5)
     with pytest.raises(ConfigError, match=">= 1"):
-        plan_windows(10, 0, 1)
+        plan_label_windows(10, 0, 1)
 
 
 def test_frame_cache_decodes_each_frame_once_over_overlapping_windows():
     calls = []
     cache = FrameCache(lambda i: calls.append(i) or np.full((2, 2, 3), i, np.uint8), capacity=5)
-    for w in plan_windows(23, 4, 2):
+    for w in plan_label_windows(23, 4, 2):
         for i in w.indices:
             assert cache.get(i)[0, 0, 0] == i
     assert sorted(calls) == list(range(23))
     assert cache.decoded == 23
 
 
-def test_fit_scale_shift_is_exact_for_an_affine_map():
+def test_fit_overlap_scale_shift_is_exact_for_an_affine_map():
     rng = np.random.default_rng(0)
     x = rng.uniform(0, 5, (3, 8, 8)).astype(np.float32)
-    s, t = fit_scale_shift(x, 2.5 * x - 1.25)
+    s, t = fit_overlap_scale_shift(x, 2.5 * x - 1.25)
     assert s == pytest.approx(2.5, rel=1e-6) and t == pytest.approx(-1.25, abs=1e-5)
 
 
@@ -70,7 +70,7 @@ def test_alignment_recovers_known_scale_and_shift():
     rng = np.random.default_rng(2)
     n, b, s = 20, 6, 3
     truth = rng.uniform(0.5, 4.0, (n, 5, 7)).astype(np.float32)
-    windows = plan_windows(n, b, s)
+    windows = plan_label_windows(n, b, s)
     scales = rng.uniform(0.5, 2.0, len(windows))
     shifts = rng.uniform(-1.0, 1.0, len(windows))
     # window k sees (truth - t_k) / s_k: the same scene on its own affine scale
@@ -86,7 +86,7 @@ def test_alignment_recovers_known_scale_and_shift():
 
 
 def test_overlap_is_cross_faded():
-    windows = plan_windows(4, 3, 1)  # [0,1,2], [1,2,3]
+    windows = plan_label_windows(4, 3, 1)  # [0,1,2], [1,2,3]
     a = np.zeros((3, 1, 1), np.float32)
     b = np.ones((3, 1, 1), np.float32)
     final = _run(Stitcher(DepthKind.METRIC), windows, [a, b])  # metric: no rescale, only blend
@@ -95,7 +95,7 @@ def test_overlap_is_cross_faded():
 
 
 def test_metric_depth_is_never_rescaled():
-    windows = plan_windows(6, 4, 2)
+    windows = plan_label_windows(6, 4, 2)
     outputs = [np.full((4, 2, 2), 10.0 * (k + 1), np.float32) for k in range(len(windows))]
     stitcher = Stitcher(DepthKind.METRIC)
     _run(stitcher, windows, outputs)
@@ -103,14 +103,14 @@ def test_metric_depth_is_never_rescaled():
 
 
 def test_teacher_that_aligns_itself_latest_window_wins():
-    windows = plan_windows(5, 4, 2, policy="pad")  # [0..3], [2,3,4,4], [4,4,4,4]
+    windows = plan_label_windows(5, 4, 2, policy="pad")  # [0..3], [2,3,4,4], [4,4,4,4]
     outputs = [np.full((4, 1, 1), float(k), np.float32) for k in range(len(windows))]
     final = _run(Stitcher(DepthKind.RELATIVE_DISPARITY, teacher_aligns=True), windows, outputs)
     assert [float(final[i][0, 0]) for i in range(5)] == [0, 0, 1, 1, 2]
 
 
 def test_stitcher_rejects_wrong_number_of_maps():
-    w = plan_windows(4, 4, 2)[0]
+    w = plan_label_windows(4, 4, 2)[0]
     with pytest.raises(ValueError, match="returned 3 maps for a window of 4"):
         list(Stitcher(DepthKind.METRIC).add(w, DepthPrediction(np.zeros((3, 1, 1), np.float32), DepthKind.METRIC)))
 
@@ -125,7 +125,7 @@ def test_prefetching_cache_decodes_each_frame_once_in_background_threads():
         return np.full((2, 2, 3), i, np.uint8)
 
     cache = FrameCache(load, capacity=4 + 2 + 1, workers=2)
-    windows = plan_windows(23, 4, 2)
+    windows = plan_label_windows(23, 4, 2)
     for number, w in enumerate(windows):
         got = [cache.get(i)[0, 0, 0] for i in w.indices]
         if number + 1 < len(windows):
@@ -164,7 +164,7 @@ def test_the_stitch_fits_on_a_fixed_grid_of_the_overlap():
     # Window 1 is window 0's scene at scale 2, shift 0.5, except off the grid, where it is noise:
     # the grid fit sees the exact map, a fit on every pixel would not.
     rng = np.random.default_rng(5)
-    windows = plan_windows(6, 4, 2)
+    windows = plan_label_windows(6, 4, 2)
     truth = rng.uniform(1.0, 3.0, (6, 100, 150)).astype(np.float32)
     second = (truth[2:6] - 0.5) / 2.0
     on_grid = np.zeros((100, 150), bool)

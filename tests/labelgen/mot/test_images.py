@@ -9,7 +9,7 @@ import pytest
 
 from labelgen.errors import DataError
 from labelgen.mot import Sequence, load_rgb
-from labelgen.mot.images import image_size
+from labelgen.mot.images import image_file_size
 
 
 def test_decodes_to_rgb_uint8(tmp_path, write_jpeg):
@@ -25,8 +25,8 @@ def test_jpeg_colour_survives_roughly(tmp_path, write_jpeg):
     np.testing.assert_allclose(image.reshape(-1, 3).mean(0), [200, 40, 90], atol=4)
 
 
-def test_image_size(tmp_path, write_jpeg):
-    assert image_size(write_jpeg(tmp_path / "a.jpg", 50, 30)) == (50, 30)
+def test_image_file_size(tmp_path, write_jpeg):
+    assert image_file_size(write_jpeg(tmp_path / "a.jpg", 50, 30)) == (50, 30)
 
 
 def test_missing_file(tmp_path):

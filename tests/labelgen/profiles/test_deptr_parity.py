@@ -17,6 +17,7 @@ from vda_recipe import within_tolerance
 
 from labelgen import open_shard
 from labelgen.alignment import loss_ready_for_input
+from labelgen.labels import FLAG_EMPTY_MASK
 from labelgen.profiles.deptr_mot import trainer_boxes, trainer_frames
 from labelgen.shard.validate import validate_shard
 from teachers.base import TrainerClip
@@ -144,4 +145,4 @@ def test_empty_mask_target_is_zero(expected) -> None:
     assert targets[0] == expected["edge_empty_mask_target"].item() == 0.0
     assert targets[1] == pytest.approx(2.0 * 20 / (20 + 1e-6))
     labels = masks.labels(depth, np.zeros(2, bool))
-    assert labels.flags[0] & 1 and labels.depth[0] == 0 and np.isnan(labels.depth_median[0])
+    assert labels.flags[0] & FLAG_EMPTY_MASK and labels.depth[0] == 0 and np.isnan(labels.depth_median[0])

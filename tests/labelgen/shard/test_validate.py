@@ -44,6 +44,7 @@ def test_good_shard_is_valid(good_shard):
         (lambda f: f["instances/track_id"].__setitem__(slice(0, 2), np.array([9, 1], np.int32)), "not sorted by (frame, track_id)"),
         (lambda f: f["frames/instance_count"].__setitem__(0, 0), "instance_start is not the running sum"),
         (lambda f: f["instances/depth_hist"].__setitem__(0, np.full(10, 0.5, np.float32)), "depth_hist rows must be non-negative and sum to 1"),
+        # the on-disk contract (schemas/shard_v2.md): bits 0-2 are defined, bit 3 (8) is not
         (lambda f: f["instances/flags"].__setitem__(0, 8), "flags uses bits other than 0-2"),
         (lambda f: f["instances/mask_pixels"].__setitem__(0, 0), "bit 0 (empty mask) must be set exactly where mask_pixels == 0"),
         (lambda f: f["depth"].attrs, None),  # a no-op edit stays valid
@@ -151,7 +152,7 @@ def test_an_undefined_normalisation_without_valid_depth_is_fine(good_shard, tmp_
         f["instances/depth_median"][...] = np.full(n, np.nan, np.float32)
         f["instances/depth_hist"][...] = np.zeros((n, 10), np.float32)
         f["instances/mask_pixels"][...] = np.zeros(n, np.int32)
-        f["instances/flags"][...] = f["instances/flags"][()] | 1
+        f["instances/flags"][...] = f["instances/flags"][()] | 1  # on-disk bit 0: empty mask (shard_v2.md)
         f.attrs["depth_norm_low"] = f.attrs["depth_norm_high"] = np.nan
         del f["depth"]  # maps with no valid pixel would be consistent too; simpler without
     assert validate_shard(path) == []
