@@ -23,17 +23,9 @@ from teachers.registry import build_depth  # noqa: E402
 INPUT = 42  # tiny network short side (3 patches of 14)
 
 
-@pytest.fixture(autouse=True)
-def offline(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-
-
 @pytest.fixture(scope="module")
-def model_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from transformers import DepthAnythingForDepthEstimation
-
-    directory = tmp_path_factory.mktemp("da2")
-    return hf_tiny.save(DepthAnythingForDepthEstimation, hf_tiny.depth_anything_config(), directory)
+def model_dir(tiny_da_dir: Path) -> Path:
+    return tiny_da_dir
 
 
 @pytest.fixture(scope="module")

@@ -22,17 +22,9 @@ from teachers.imaging import network_size  # noqa: E402
 from teachers.registry import build_depth  # noqa: E402
 
 
-@pytest.fixture(autouse=True)
-def offline(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-
-
 @pytest.fixture(scope="module")
-def bare_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from transformers import DepthAnythingForDepthEstimation
-
-    folder = tmp_path_factory.mktemp("bare")
-    return hf_tiny.save(DepthAnythingForDepthEstimation, hf_tiny.depth_anything_config(), folder)
+def bare_dir(tiny_da_dir: Path) -> Path:
+    return tiny_da_dir
 
 
 def with_processor(bare: Path, target: Path, size) -> Path:

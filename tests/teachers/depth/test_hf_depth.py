@@ -36,11 +36,6 @@ from teachers.registry import build_depth  # noqa: E402
 H, W = 60, 100  # test frames
 
 
-@pytest.fixture(autouse=True)
-def offline(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-
-
 def frames(t: int = 3, h: int = H, w: int = W, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).integers(0, 256, (t, h, w, 3), dtype=np.uint8)
 
