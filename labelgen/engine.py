@@ -52,7 +52,7 @@ from typing import Any, Callable, Iterable, Iterator
 import numpy as np
 
 from labelgen.labels import (
-    FLAG_EMPTY_MASK, FLAG_SEGMENTER_FALLBACK, InstanceLabels, compute_labels, norm_sample, resize_depth_regions,
+    FLAG_EMPTY_MASK, FLAG_SEGMENTER_FALLBACK, InstanceLabels, NormSampler, compute_labels, norm_sample, resize_depth_regions,
     resize_depth_to_image,
 )
 from labelgen.mot import Sequence
@@ -97,7 +97,7 @@ class Totals:
 
     instances: int = 0
     flagged: int = 0  # empty-mask or segmenter-fallback instances
-    samples: list[np.ndarray] = field(default_factory=list)  # per frame, for norm_constants
+    norm: NormSampler = field(default_factory=NormSampler)  # each frame's norm_sample, bounded
     peak_windows: int = 0  # the most windows in flight at once (decoded, not yet segmented)
     # Per stage: seconds spent in the stage's function, wall clock and its thread's CPU; the
     # "(starved)" and "(blocked)" entries are its waits on its input and output queues, and
@@ -389,7 +389,7 @@ class _Stages:
             features={name: (final.features[name], job.feature_strides[name]) for name in job.features},
         )
         totals = self.totals
-        totals.samples.append(labelled.sample)
+        totals.norm.add(labelled.sample)
         totals.instances += len(frame.boxes)
         totals.flagged += int(np.count_nonzero(labelled.labels.flags & (FLAG_EMPTY_MASK | FLAG_SEGMENTER_FALLBACK)))
         if self.on_frame is not None:

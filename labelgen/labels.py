@@ -289,6 +289,43 @@ def norm_sample(depth: np.ndarray, kind: DepthKind, grid: int = 64) -> np.ndarra
     return sample[valid_depth(sample, kind)].astype(np.float32)
 
 
+#: Values the pooled normalisation sample of one sequence may hold (32 MiB of float32): 2048
+#: frames of a 64 x 64 grid. Longer sequences keep every 2nd, 4th, ... frame's sample.
+NORM_SAMPLE_BUDGET = 1 << 23
+
+
+class NormSampler:
+    """A sequence's normalisation sample, frame after frame, in bounded memory.
+
+    :meth:`add` takes each frame's :func:`norm_sample` in order. While the pool fits in
+    ``budget`` values every frame is kept (the constants are those of every frame); past it, the
+    pool is thinned to every other kept frame and from then on only every ``every``-th frame is
+    added (``every`` doubling each time), so the pool stays a regular subsample of the whole
+    sequence and memory does not grow with its length.
+    """
+
+    def __init__(self, budget: int = NORM_SAMPLE_BUDGET) -> None:
+        self.budget = budget
+        self.samples: list[np.ndarray] = []
+        self.every = 1  # frames between kept samples
+        self._seen = 0
+        self._size = 0
+
+    def add(self, sample: np.ndarray) -> None:
+        if self._seen % self.every == 0:
+            self.samples.append(sample)
+            self._size += sample.size
+            while self._size > self.budget and len(self.samples) > 1:
+                self.samples = self.samples[::2]
+                self.every *= 2
+                self._size = sum(s.size for s in self.samples)
+        self._seen += 1
+
+    def constants(self) -> tuple[float, float]:
+        """:func:`norm_constants` of the pool."""
+        return norm_constants(self.samples)
+
+
 def norm_constants(samples: list[np.ndarray]) -> tuple[float, float]:
     """Robust (low, high) = percentiles NORM_PERCENTILES of the pooled samples (NaN if none).
 

@@ -23,7 +23,6 @@ from labelgen import fingerprint as fp
 from labelgen.atomic import clean_up_dead_runs
 from labelgen.errors import ConfigError, LabelgenError, ShardError
 from labelgen.lock import ShardLock, ShardLocked, describe_holder, is_locked, lock_path
-from labelgen.labels import norm_constants
 from labelgen.mot import BoxFilter, Sequence, discover
 from labelgen.profiles import PROFILES
 from labelgen.profiles import deptr_mot
@@ -404,7 +403,7 @@ def label_sequence(
                     "window_shift": np.asarray(job.stitcher.shifts, np.float64),
                 },
                 depth_teacher.kind,
-                norm_constants(totals.samples),
+                totals.norm.constants(),
             )
     instances, flagged = totals.instances, totals.flagged
     return SequenceResult(

@@ -47,7 +47,7 @@ from labelgen.labels import (
     QUANTILES,
     InstanceLabels,
     median_of_sorted,
-    norm_constants,
+    NormSampler,
     norm_sample,
     quantiles_of_sorted,
 )
@@ -273,7 +273,7 @@ def label_sequence(
     states: list[dict[int, _RowState]] = [{} for _ in inputs]
     done_rows: set[int] = set()
     next_row = 0
-    samples: list[np.ndarray] = []
+    samples = NormSampler()
     instances = flagged = 0
     depth_teacher.start_sequence()
     with ShardWriter(out_path, num_frames, *storage) as writer, closing(cache):
@@ -312,7 +312,7 @@ def label_sequence(
                 first = states[0].pop(next_row)
                 mean_depth = first.depth_sum / np.float32(first.clips)
                 labels = first.masks.labels(mean_depth, frame.boxes.clipped)
-                samples.append(norm_sample(mean_depth, depth_teacher.kind))
+                samples.add(norm_sample(mean_depth, depth_teacher.kind))
                 for k, group in enumerate(groups):
                     masks = first.masks if k == 0 else states[k].pop(next_row).masks
                     group.add_mask_area(next_row, masks.area)
@@ -336,7 +336,7 @@ def label_sequence(
                 "window_shift": np.zeros(0, np.float64),
             },
             depth_teacher.kind,
-            norm_constants(samples),
+            samples.constants(),
         )
     return instances, flagged
 

@@ -206,3 +206,26 @@ def test_labels_of_instances_that_lost_pixels_use_only_the_pixels_they_kept():
     labels = compute_labels(depth, DepthKind.METRIC, regions, full_masks(regions), np.zeros(2, bool))
     assert labels.depth.tolist() == [5.0, 2.0] and labels.mask_pixels.tolist() == [16, 16]
     assert labels.quantiles[0].min() == 5.0 and labels.depth_median[0] == 5.0
+
+
+def test_norm_sampler_keeps_every_frame_within_its_budget():
+    from labelgen.labels import NormSampler
+
+    sampler = NormSampler(budget=100)
+    frames = [np.full(10, float(i), np.float32) for i in range(10)]
+    for sample in frames:
+        sampler.add(sample)
+    assert sampler.every == 1 and sampler.constants() == norm_constants(frames)
+
+
+def test_norm_sampler_thins_to_a_regular_subsample_and_stays_bounded():
+    from labelgen.labels import NormSampler
+
+    sampler = NormSampler(budget=100)
+    for i in range(1000):
+        sampler.add(np.full(10, float(i), np.float32))
+        assert sum(s.size for s in sampler.samples) <= 100
+    kept = [int(s[0]) for s in sampler.samples]
+    assert sampler.every == 128 and kept == list(range(0, 1000, 128))  # every 128th frame, from the first
+    low, high = sampler.constants()
+    assert (low, high) == norm_constants([np.full(10, float(i), np.float32) for i in kept])
