@@ -151,7 +151,20 @@ def _child(spec: dict) -> None:
             seq_dir.parent.parent, out, RunConfig(depth="file", segmenter="box", save_depth=spec["save_depth"]),
             progress=False, force=True, keep_going=False, sequences=[seq_dir.name],
         )
-    print(json.dumps({"rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+    print(json.dumps({"rss_mb": peak_rss_mb()}))
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory (MB). Linux's VmHWM belongs to the process image, so
+    it starts afresh at exec; ``getrusage``'s ru_maxrss does not (a child started from a large
+    parent would report the parent's size)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # other systems: an upper bound
 
 
 def peak_rss(seq_dir: Path, out: Path, save_depth: bool, features: bool) -> float:

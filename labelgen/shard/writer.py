@@ -143,7 +143,7 @@ def encode_feature(data: np.ndarray, encoding: str) -> tuple[np.ndarray, np.ndar
     if encoding == "int8":
         return int8_quantise(data)
     if encoding in FEATURE_STORAGE:
-        return np.asarray(data).astype(FEATURE_STORAGE[encoding]), None
+        return np.asarray(data).astype(FEATURE_STORAGE[encoding], copy=False), None  # no copy when already stored type
     raise ValueError(f"unknown feature dtype {encoding!r}; choose from {', '.join(FEATURE_DTYPES)}")
 
 
