@@ -482,8 +482,8 @@ def validate(shards: tuple[Path, ...], deep: bool) -> None:
         if errors:
             bad += 1
             click.secho(f"INVALID {shard}", fg="red")
-            for e in errors:
-                click.echo(f"  - {e}")
+            for e in errors:  # the header names the file; a message that starts with it need not
+                click.echo(f"  - {e.removeprefix(f'{shard}: ')}")
         else:
             click.secho(f"ok      {shard}", fg="green")
     if bad:

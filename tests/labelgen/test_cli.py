@@ -111,3 +111,12 @@ def test_cuda_without_a_gpu_is_a_clear_error(runner, demo_root, tmp_path):
         pytest.skip("this machine has a CUDA GPU")
     res = runner.invoke(main, ["run", str(demo_root), "--out", str(tmp_path), "--device", "cuda"])
     assert res.exit_code == 2 and "sees no CUDA GPU" in res.output
+
+
+def test_validate_names_a_file_it_cannot_open_once(runner, tmp_path):
+    bad = tmp_path / "bad.h5"
+    bad.write_bytes(b"garbage")
+    res = runner.invoke(main, ["validate", str(bad)])
+    assert res.exit_code == 1
+    assert res.output.splitlines()[0] == f"INVALID {bad}"
+    assert res.output.count(str(bad)) == 1 and "  - cannot open as HDF5: " in res.output
