@@ -141,7 +141,7 @@ def valid_depth(values: np.ndarray, kind: DepthKind) -> np.ndarray:
 
 
 def resolve_overlaps(
-    masks: list[np.ndarray], regions: np.ndarray, nearness: np.ndarray, shape: tuple[int, int]
+    masks: list[np.ndarray], regions: np.ndarray, nearness: np.ndarray
 ) -> list[np.ndarray]:
     """Give each contested pixel only to the nearest instance claiming it.
 
@@ -200,7 +200,7 @@ def compute_labels(
     if not keep_overlaps and n > 1:
         medians = np.array([median_of_sorted(v) if v.size else np.nan for v in ordered])
         nearness = medians if kind.nearer_is_larger else -medians
-        resolved = resolve_overlaps(own, regions, nearness, depth.shape)
+        resolved = resolve_overlaps(own, regions, nearness)
         for i, (before, after) in enumerate(zip(own, resolved)):
             if after is not before and np.count_nonzero(after) != ordered[i].size:
                 ordered[i] = None  # lost pixels to a nearer instance: sorted again below

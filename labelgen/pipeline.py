@@ -30,7 +30,7 @@ from labelgen.profiles.deptr_mot import DEFAULT_FEATURES, DEFAULT_INPUTS, PROFIL
 from labelgen.shard.hdf5 import open_hdf5
 from labelgen.shard.writer import COMPRESSIONS, FEATURE_DTYPES, ShardWriter
 from labelgen.clips import plan_training_clips
-from labelgen.windows import Stitcher, plan_label_windows
+from labelgen.windows import Stitcher, check_window_stride, plan_label_windows
 from schemas import CURRENT_VERSION
 from teachers import registry
 from teachers.base import DepthTeacher, Segmenter
@@ -294,8 +294,7 @@ def check_window(teacher: DepthTeacher, window: int, stride: int) -> tuple[int, 
     or a ConfigError naming --window/--stride before any frame is read. (Each call's window is
     checked again by :meth:`DepthTeacher.predict`.)"""
     contract = teacher.contract
-    if stride > window:
-        raise ConfigError(f"stride {stride} > window {window} would skip frames")
+    check_window_stride(window, stride)  # before per-frame teachers replace the stride
     if contract.required_window is not None:
         need = contract.required_window
         if (window, stride) != need:

@@ -44,14 +44,19 @@ class Window:
         return self.indices[0]
 
 
-def plan_label_windows(num_frames: int, window: int, stride: int, policy: str = "cover") -> list[Window]:
-    """The label engine's teacher calls over a sequence: windows of ``window`` frames every
-    ``stride`` frames covering all ``num_frames`` frames (``policy`` "cover" or "pad", above).
-    Not the training Dataset's windows, :func:`labelgen.dataset.plan_training_windows`."""
+def check_window_stride(window: int, stride: int) -> None:
+    """A ConfigError unless windows of ``window`` frames every ``stride`` frames cover every frame."""
     if window < 1 or stride < 1:
         raise ConfigError(f"window and stride must be >= 1, got window={window}, stride={stride}")
     if stride > window:
         raise ConfigError(f"stride {stride} > window {window} would skip frames")
+
+
+def plan_label_windows(num_frames: int, window: int, stride: int, policy: str = "cover") -> list[Window]:
+    """The label engine's teacher calls over a sequence: windows of ``window`` frames every
+    ``stride`` frames covering all ``num_frames`` frames (``policy`` "cover" or "pad", above).
+    Not the training Dataset's windows, :func:`labelgen.dataset.plan_training_windows`."""
+    check_window_stride(window, stride)
     if num_frames < 1:
         return []
     if policy == "cover":

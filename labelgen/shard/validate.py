@@ -311,14 +311,16 @@ def _structure(f: h5py.File, complete: bool, errors: list[str]) -> None:
 FEATURE_ENCODING_DTYPES = {"float16": "float16", "float32": "float32", "bfloat16": "uint16", "int8": "int8"}
 
 
-def _feature_groups(f: h5py.File) -> list[str]:
-    """The groups holding feature map datasets: ``features`` and ``trainer/<input>/features|aligned``."""
-    found = ["features"] if isinstance(f.get("features"), h5py.Group) else []
+def _feature_groups(f: h5py.File, suffix: str = "") -> list[str]:
+    """The groups present among ``features`` and ``trainer/<input>/features|aligned`` with
+    ``suffix`` appended: "" the feature maps, "_scale" their int8 scales."""
+    found = [f"features{suffix}"] if isinstance(f.get(f"features{suffix}"), h5py.Group) else []
     trainer = f.get("trainer")
     if isinstance(trainer, h5py.Group):
         for name, sub in trainer.items():
             if isinstance(sub, h5py.Group):
-                found += [f"trainer/{name}/{kind}" for kind in ("features", "aligned") if isinstance(sub.get(kind), h5py.Group)]
+                found += [f"trainer/{name}/{kind}{suffix}" for kind in ("features", "aligned")
+                          if isinstance(sub.get(f"{kind}{suffix}"), h5py.Group)]
     return found
 
 
@@ -369,28 +371,16 @@ def _structure_feature_encodings(f: h5py.File, errors: list[str]) -> None:
                 errors.append(f"{want}: expected dtype float32, got {scale.dtype}")
             elif scale.shape != ds.shape[:2]:
                 errors.append(f"{want}: expected shape {ds.shape[:2]} (F, c) of {full}, got {scale.shape}")
-    for group in _scale_groups(f):
+    for group in _feature_groups(f, "_scale"):
         for name in f[group]:
             if f"{group}/{name}" not in expected_scales:
                 errors.append(f"{group}/{name}: a scale dataset without an int8 map {group.removesuffix('_scale')}/{name}")
 
 
-def _scale_groups(f: h5py.File) -> list[str]:
-    """The groups of int8 scales present: ``features_scale`` and ``trainer/<input>/features_scale|aligned_scale``."""
-    found = ["features_scale"] if isinstance(f.get("features_scale"), h5py.Group) else []
-    trainer = f.get("trainer")
-    if isinstance(trainer, h5py.Group):
-        for name, sub in trainer.items():
-            if isinstance(sub, h5py.Group):
-                found += [f"trainer/{name}/{kind}_scale" for kind in ("features", "aligned")
-                          if isinstance(sub.get(f"{kind}_scale"), h5py.Group)]
-    return found
-
-
 def _check_feature_scales(f: h5py.File) -> list[str]:
     """The int8 scales (small: F x c float32 per map) are finite and > 0 (structure checked their layout)."""
     errors: list[str] = []
-    for group in _scale_groups(f):
+    for group in _feature_groups(f, "_scale"):
         for name in f[group]:
             values = _read(f, f"{group}/{name}", errors)
             if values is None:

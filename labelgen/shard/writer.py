@@ -31,7 +31,7 @@ from labelgen.atomic import StorageError, fsync_dir, fsync_file, partial_path, s
 from labelgen.errors import ShardError
 from labelgen.labels import HIST_BINS, QUANTILES, InstanceLabels, histograms
 from labelgen.mot.boxes import Boxes
-from labelgen.shard.validate import feature_scale_path
+from labelgen.shard.validate import FEATURE_ENCODING_DTYPES, feature_scale_path
 from schemas import CURRENT_VERSION
 from teachers.base import DepthKind
 
@@ -50,10 +50,9 @@ COMPRESSIONS = tuple(_COMPRESSION_KWARGS)
 # exact (parity checks); float16 (the default) halves them; bfloat16 (float32's upper 16 bits,
 # rounded to nearest even, in a uint16 dataset) keeps float32's range; int8 quarters them, with a
 # float32 scale per (frame, channel) in ``<group>_scale/<name>`` beside the data.
-FEATURE_DTYPES = ("float16", "float32", "bfloat16", "int8")
-#: The HDF5 dtype each feature encoding is stored as.
-FEATURE_STORAGE = {"float16": np.dtype(np.float16), "float32": np.dtype(np.float32),
-                   "bfloat16": np.dtype(np.uint16), "int8": np.dtype(np.int8)}
+FEATURE_DTYPES = tuple(FEATURE_ENCODING_DTYPES)
+#: The HDF5 dtype each feature encoding is stored as (the validator's table).
+FEATURE_STORAGE = {name: np.dtype(stored) for name, stored in FEATURE_ENCODING_DTYPES.items()}
 INT8_MAX = 127  # symmetric int8: values -127..127 (-128 unused), value = q * scale
 DEFAULT_PROFILE = "default"
 

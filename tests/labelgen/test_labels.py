@@ -182,7 +182,7 @@ def test_overlap_resolution_equals_a_full_frame_painter(seed):
     regions = regions.astype(np.int32)
     masks = [rng.random((y1 - y0, x1 - x0)) < 0.7 for x0, y0, x1, y1 in regions.tolist()]
     nearness = rng.choice([1.0, 2.0, 3.0, np.nan], n)  # ties and unknowns too
-    got = resolve_overlaps(masks, regions, nearness, (h, w))
+    got = resolve_overlaps(masks, regions, nearness)
     for a, b in zip(got, _painted_by_hand(masks, regions, nearness, (h, w))):
         assert np.array_equal(a, b)
 
@@ -193,9 +193,9 @@ def test_instances_that_meet_no_other_keep_their_own_mask():
     regions = np.array([[0, 0, 4, 4], [4, 0, 8, 4], [2, 2, 6, 6]], np.int32)  # 0 and 1 touch, 2 meets both
     masks = [np.ones((4, 4), bool) for _ in range(3)]
     lone = np.array([[0, 0, 2, 2], [5, 5, 7, 7]], np.int32)
-    got = resolve_overlaps(masks[:2], lone, np.array([1.0, 2.0]), (8, 8))
+    got = resolve_overlaps(masks[:2], lone, np.array([1.0, 2.0]))
     assert got[0] is masks[0] and got[1] is masks[1]
-    got = resolve_overlaps(masks, regions, np.array([1.0, 2.0, 3.0]), (8, 8))
+    got = resolve_overlaps(masks, regions, np.array([1.0, 2.0, 3.0]))
     assert not got[0][2:, 2:].any() and not got[1][2:, :2].any() and got[2].all()
 
 
