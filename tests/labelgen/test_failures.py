@@ -277,19 +277,21 @@ def _start(root: Path, out: Path) -> subprocess.Popen:
     )
 
 
-def _kill_while_writing(root: Path, out: Path, signum: int, delay: float) -> tuple[subprocess.Popen, str, bool]:
+def _kill_while_writing(root: Path, out: Path, signum: int, delay: float) -> tuple[subprocess.Popen, str, float | None]:
     """Start a run, wait until it writes a shard (a temp file appears), wait ``delay`` s more,
-    send ``signum``. Returns the process, its stderr, and whether the signal came mid-run."""
+    send ``signum``. Returns the process, its stderr, and when (``time.time()``) the signal was
+    sent, ``None`` if the run had ended before."""
     proc = _start(root, out)
     deadline = time.monotonic() + 120
     while not _partials(out) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.005)
     time.sleep(delay)
-    in_time = proc.poll() is None
-    if in_time:
+    sent_at = None
+    if proc.poll() is None:
+        sent_at = time.time()
         proc.send_signal(signum)
     _, stderr = proc.communicate(timeout=120)
-    return proc, stderr, in_time
+    return proc, stderr, sent_at
 
 
 def _assert_no_half_written_shard(out: Path) -> None:
@@ -300,8 +302,8 @@ def _assert_no_half_written_shard(out: Path) -> None:
 @pytest.mark.parametrize("name", list(STOPS))
 def test_a_stop_signal_removes_the_temp_file_and_exits_128_plus_signal(name, two_sequence_root, tmp_path):
     out = tmp_path / "out"
-    proc, stderr, in_time = _kill_while_writing(two_sequence_root, out, getattr(signal, name), 0.2)
-    assert in_time, "the run ended before the signal"
+    proc, stderr, sent_at = _kill_while_writing(two_sequence_root, out, getattr(signal, name), 0.2)
+    assert sent_at is not None, "the run ended before the signal"
     assert proc.returncode == STOPS[name], stderr
     assert f"interrupted by {name}" in stderr and "Traceback" not in stderr and "Aborted" not in stderr
     assert _partials(out) == []
@@ -336,9 +338,9 @@ def test_repeated_kills_leave_no_half_written_shard_and_a_rerun_matches_an_unint
     out = tmp_path / "out"
     landed = 0
     for _ in range(3):
-        proc, stderr, in_time = _kill_while_writing(two_sequence_root, out, signum, rng.uniform(0.0, 1.0))
+        proc, stderr, sent_at = _kill_while_writing(two_sequence_root, out, signum, rng.uniform(0.0, 1.0))
         _assert_no_half_written_shard(out)
-        if not in_time:
+        if sent_at is None:
             assert proc.returncode == 0, stderr
             continue
         landed += 1
@@ -346,10 +348,14 @@ def test_repeated_kills_leave_no_half_written_shard_and_a_rerun_matches_an_unint
             assert proc.returncode == -signal.SIGKILL
             left = _partials(out)
             assert sorted(p.name for p in remove_stale_partials(out)) == left
-        elif proc.returncode == -signum:
-            # The signal came after labelgen had finished and given the signal back to its default
-            # action (interpreter exit): every shard is complete, nothing is left behind.
-            assert sorted(p.name for p in out.glob("*.h5")) == sorted(uninterrupted), stderr
+        elif proc.returncode in (0, -signum):
+            # The signal came after labelgen had finished: -signum once it had given the signal
+            # back to its default action, 0 once the process was inside its exit (the kernel then
+            # drops signals, though poll() still says it runs). Either way every shard is complete,
+            # and the last one was written before the signal was sent (a signal lost mid-run fails).
+            shards = sorted(out.glob("*.h5"))
+            assert [p.name for p in shards] == sorted(uninterrupted), stderr
+            assert max(p.stat().st_mtime for p in shards) <= sent_at, stderr
         else:
             assert proc.returncode == 128 + signum and f"interrupted by {name}" in stderr, stderr
         assert _partials(out) == []
