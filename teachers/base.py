@@ -17,8 +17,8 @@ windows or features before building it calls ``cls.resolve(options)``.
 Validation once, here. :meth:`DepthTeacher.predict`, :meth:`DepthTeacher.predict_trainer_clip`,
 :meth:`Segmenter.segment` and :meth:`Segmenter.segment_many` are template methods: they check the
 request against the contract (unknown features, window length) before the adapter's
-``_predict`` / ``_predict_trainer_clip`` / ``_segment`` / ``_segment_many`` runs, and its result
-after (one map per frame, the declared kind, exactly the features asked at their declared
+``_predict`` / ``_predict_trainer_clip`` / ``_segment`` / ``_segment_many`` (or their
+``_on_device`` forms) runs, and its result after (one map per frame, the declared kind, exactly the features asked at their declared
 strides; one mask per box on its region). Adapters implement only the underscore methods and
 repeat none of these checks.
 
@@ -264,15 +264,16 @@ class Option:
 class FeatureMap:
     """Dense teacher features for every frame of a window.
 
-    ``data`` is (T, C, h, w) float32 or float16; ``stride`` is the network-input pixels per
-    feature cell (a float: ViT/DPT maps have strides such as 3.5 = 14 / 4).
+    ``data`` is (T, C, h, w) float32 or float16 (a host array, or a tensor on the teacher's
+    device when the caller asked it to keep its outputs there); ``stride`` is the network-input
+    pixels per feature cell (a float: ViT/DPT maps have strides such as 3.5 = 14 / 4).
     """
 
-    data: np.ndarray
+    data: Any
     stride: float
 
     def __post_init__(self) -> None:
-        check_array("FeatureMap.data", self.data, ("T", "C", "h", "w"), (np.float32, np.float16))
+        check_array("FeatureMap.data", self.data, ("T", "C", "h", "w"), (np.float32, np.float16), tensor=True)
         if not float(self.stride) > 0:
             raise ValueError(f"FeatureMap.stride: expected a positive number, got {self.stride!r}")
 
@@ -332,18 +333,20 @@ class DepthPrediction:
     """What a depth teacher returns for a window.
 
     ``depth`` is (T, h, w) float32 in the units of ``kind``; ``features`` maps a feature
-    name to its :class:`FeatureMap` (only the names that were asked for). The arrays are the
+    name to its :class:`FeatureMap` (only the names that were asked for). Host arrays, or, from
+    ``predict(..., keep_on_device=True)``, tensors on the teacher's device (an adapter that
+    cannot keep them there returns host arrays: callers take either). The arrays are the
     caller's once returned: the engine keeps views of them until their frames are written, so
     a teacher must not reuse or change them afterwards.
     """
 
-    depth: np.ndarray
+    depth: Any
     kind: DepthKind
     features: dict[str, FeatureMap] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         dims: dict[str, int] = {}
-        check_array("DepthPrediction.depth", self.depth, ("T", None, None), np.float32, dims)
+        check_array("DepthPrediction.depth", self.depth, ("T", None, None), np.float32, dims, tensor=True)
         self.kind = DepthKind(self.kind)
         for name, fmap in self.features.items():
             if fmap.data.shape[0] != dims["T"]:
@@ -409,12 +412,14 @@ class SegmentRequest:
 class MaskSet:
     """One boolean mask per box, each cropped to that box's region.
 
-    ``masks[i]`` has shape (y1 - y0, x1 - x0) of ``regions[i]``. ``fallback`` (N,) bool marks
-    masks for which the segmenter used a fallback (e.g. GrabCut collapsed to an ellipse).
-    Cropping keeps memory proportional to the boxes, not to N full frames.
+    ``masks[i]`` has shape (y1 - y0, x1 - x0) of ``regions[i]``: a host bool array, or, from
+    ``segment_many(..., keep_on_device=True)``, a bool tensor on the segmenter's device.
+    ``fallback`` (N,) bool (host) marks masks for which the segmenter used a fallback (e.g.
+    GrabCut collapsed to an ellipse). Cropping keeps memory proportional to the boxes, not to
+    N full frames.
     """
 
-    masks: list[np.ndarray]
+    masks: list[Any]
     fallback: np.ndarray
 
     @classmethod
@@ -427,7 +432,7 @@ class MaskSet:
             raise ValueError(f"MaskSet: expected {len(request)} masks, got {len(self.masks)}")
         for i, mask in enumerate(self.masks):
             x0, y0, x1, y1 = request.region_of(i)
-            check_array(f"MaskSet.masks[{i}]", mask, (y1 - y0, x1 - x0), np.bool_)
+            check_array(f"MaskSet.masks[{i}]", mask, (y1 - y0, x1 - x0), np.bool_, tensor=True)
 
 
 def place(mask: np.ndarray, source: tuple[int, int, int, int], target: tuple[int, int, int, int]) -> np.ndarray:
@@ -590,17 +595,21 @@ class DepthTeacher(Teacher):
 
     # -- the calls: checked here, computed by the adapter ---------------------------------------
 
-    def predict(self, window: WindowInput, features: Sequence[str] = ()) -> DepthPrediction:
+    def predict(
+        self, window: WindowInput, features: Sequence[str] = (), *, keep_on_device: bool = False
+    ) -> DepthPrediction:
         """Depth maps (T, h, w) for the window's T frames, in the units of ``kind``, and the feature
         maps named in ``features``.
 
         Checks the features against the contract and the window's length against ``max_window``
         and ``required_window`` (ConfigErrors) before the adapter's :meth:`_predict` runs, and its
         prediction after (one map per frame, the contract's kind, exactly the features asked, at
-        their declared strides).
+        their declared strides). ``keep_on_device``: the adapter's :meth:`_predict_on_device`
+        instead, whose depth and features may be tensors on the teacher's device (nothing copied
+        back: the caller's labels are computed there).
         """
         names = self._check_request(len(window.images), features, "window")
-        prediction = self._predict(window, names)
+        prediction = self._predict_on_device(window, names) if keep_on_device else self._predict(window, names)
         return self._check_prediction(prediction, len(window.images), names)
 
     def predict_trainer_clip(self, clip: TrainerClip, features: Sequence[str] = ()) -> DepthPrediction:
@@ -623,6 +632,11 @@ class DepthTeacher(Teacher):
         """The adapter's prediction for a window already checked against the contract (``features``
         are names it offers, without repeats)."""
         raise NotImplementedError
+
+    def _predict_on_device(self, window: WindowInput, features: tuple[str, ...]) -> DepthPrediction:
+        """:meth:`_predict` with the depth and features left where they were computed (tensors on
+        the teacher's device); by default :meth:`_predict` itself (host arrays)."""
+        return self._predict(window, features)
 
     def _predict_trainer_clip(self, clip: TrainerClip, features: tuple[str, ...]) -> DepthPrediction:
         """The adapter's trainer-clip prediction (checked by :meth:`predict_trainer_clip`).
@@ -720,13 +734,15 @@ class Segmenter(Teacher):
         self._check_request(request)
         return self._check_masks(self._segment(request), request)
 
-    def segment_many(self, requests: Sequence[SegmentRequest]) -> list[MaskSet]:
+    def segment_many(self, requests: Sequence[SegmentRequest], *, keep_on_device: bool = False) -> list[MaskSet]:
         """:meth:`segment` of each request (an adapter may batch them in :meth:`_segment_many`),
-        with the same checks."""
+        with the same checks. ``keep_on_device``: the adapter's :meth:`_segment_many_on_device`,
+        whose masks may be bool tensors on the segmenter's device."""
         requests = list(requests)
         for request in requests:
             self._check_request(request)
-        results = list(self._segment_many(requests))
+        segment = self._segment_many_on_device if keep_on_device else self._segment_many
+        results = list(segment(requests))
         if len(results) != len(requests):
             raise ConfigError(f"segmenter '{self.name}' returned {len(results)} mask sets for {len(requests)} frames")
         return [self._check_masks(masks, request) for masks, request in zip(results, requests)]
@@ -738,6 +754,11 @@ class Segmenter(Teacher):
     def _segment_many(self, requests: list[SegmentRequest]) -> list[MaskSet]:
         """The adapter's masks for several requests: by default :meth:`_segment` of each."""
         return [self._segment(request) for request in requests]
+
+    def _segment_many_on_device(self, requests: list[SegmentRequest]) -> list[MaskSet]:
+        """:meth:`_segment_many` with the masks left on the segmenter's device (bool tensors); by
+        default :meth:`_segment_many` itself (host arrays)."""
+        return self._segment_many(requests)
 
     def _check_request(self, request: SegmentRequest) -> None:
         if self.uses_depth and (request.depth is None or request.depth_kind is None):

@@ -109,14 +109,35 @@ class DepthAnythingV2Teacher(DepthTeacher):
         self.model.to(device).eval()
 
     def _predict(self, window: WindowInput, features: tuple[str, ...]) -> DepthPrediction:
+        from teachers.transfer import to_host
+
+        depth, maps = self._predict_tensors(window, features)
+        host = to_host({"depth": depth} | {f"feature:{name}": maps[name] for name in features})
+        return DepthPrediction(
+            depth=np.ascontiguousarray(host.pop("depth"), dtype=np.float32),
+            kind=self.kind,
+            features={name: FeatureMap(host[f"feature:{name}"], self.feature_strides[name]) for name in features},
+        )
+
+    def _predict_on_device(self, window: WindowInput, features: tuple[str, ...]) -> DepthPrediction:
+        """:meth:`_predict` with depth and features left on the device (tensors)."""
+        depth, maps = self._predict_tensors(window, features)
+        return DepthPrediction(
+            depth=depth, kind=self.kind,
+            features={name: FeatureMap(maps[name], self.feature_strides[name]) for name in features},
+        )
+
+    def _predict_tensors(self, window: WindowInput, features: tuple[str, ...]) -> tuple[Any, dict[str, Any]]:
+        """Disparity (T, H, W) float32 at the frame size and the requested fusion maps (T, C, h, w),
+        device tensors."""
         import torch
 
         height, width = window.images.shape[1:3]
         order = ("neck_4", "neck_3", "neck_2", "neck_1")  # fusion-stage output order, coarse to fine
         captured: list[Sequence[Any]] = []
         hook = self.model.neck.register_forward_hook(lambda _m, _i, out: captured.append(out))
-        depths: list[np.ndarray] = []
-        feats: dict[str, list[np.ndarray]] = {name: [] for name in features}
+        depths: list[Any] = []
+        feats: dict[str, list[Any]] = {name: [] for name in features}
         on_cuda = torch.device(self.device).type == "cuda"
         try:
             for start in range(0, len(window.images), self.batch):
@@ -126,16 +147,10 @@ class DepthAnythingV2Teacher(DepthTeacher):
                     disparity = torch.nn.functional.interpolate(
                         disparity.float()[:, None], (height, width), mode="bilinear", align_corners=True
                     )[:, 0]
-                depths.append(disparity.cpu().numpy())
+                depths.append(disparity)
                 fused = captured.pop()
                 for name in features:
-                    feats[name].append(fused[order.index(name)].cpu().numpy())
+                    feats[name].append(fused[order.index(name)])
         finally:
             hook.remove()
-        return DepthPrediction(
-            depth=np.concatenate(depths).astype(np.float32, copy=False),
-            kind=self.kind,
-            features={
-                name: FeatureMap(np.concatenate(parts), self.feature_strides[name]) for name, parts in feats.items()
-            },
-        )
+        return torch.cat(depths).float(), {name: torch.cat(parts) for name, parts in feats.items()}

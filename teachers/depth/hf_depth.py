@@ -621,16 +621,26 @@ class HfDepthTeacher(DepthTeacher):
         self.model.to(device).eval()
 
     def _predict(self, window: WindowInput, features: tuple[str, ...]) -> DepthPrediction:
+        from teachers.transfer import to_host
+
+        (depth,) = to_host([self._predict_tensor(window)])
+        return DepthPrediction(depth=np.ascontiguousarray(depth, dtype=np.float32), kind=self.kind)
+
+    def _predict_on_device(self, window: WindowInput, features: tuple[str, ...]) -> DepthPrediction:
+        """:meth:`_predict` with the depth left on the device (a tensor)."""
+        return DepthPrediction(depth=self._predict_tensor(window), kind=self.kind)
+
+    def _predict_tensor(self, window: WindowInput) -> Any:
+        """Depth (T, H, W) float32 at the frame size, a device tensor."""
         import torch
 
         height, width = window.images.shape[1:3]
         on_cuda = torch.device(self.device).type == "cuda"
-        depths: list[np.ndarray] = []
+        depths: list[Any] = []
         for start in range(0, len(window.images), self.batch):
             with torch.inference_mode():
                 pixels, layout = preprocess(window.images[start : start + self.batch], self.preprocessing, self.device)
                 with torch.autocast("cuda", dtype=torch.float16, enabled=on_cuda):
                     predicted = self.model(pixel_values=pixels).predicted_depth
-                depth = depth_to_frame(predicted, layout, (height, width))
-            depths.append(depth.cpu().numpy())
-        return DepthPrediction(depth=np.concatenate(depths).astype(np.float32, copy=False), kind=self.kind)
+                depths.append(depth_to_frame(predicted, layout, (height, width)))
+        return torch.cat(depths).float().contiguous()

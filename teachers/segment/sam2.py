@@ -11,7 +11,7 @@ thresholded at logit 0, so no full-frame float mask is ever held for all boxes a
 prompts as :meth:`segment` does; its masks are those of one :meth:`segment` call per frame. Masks
 are thresholded on the device and come back to the host as one bool copy per frame (pinned,
 non-blocking on CUDA);
-:meth:`_PromptSegmenter.segment_many_on_device` leaves them on the device as bool tensors (for
+``segment_many(..., keep_on_device=True)`` leaves them on the device as bool tensors (for
 :func:`labelgen.labels_torch.compute_labels_torch`).
 
 Preprocessing mirrors the SAM 2 transforms: RGB in [0, 1], resized (bilinear, antialiased) to
@@ -156,12 +156,11 @@ class _PromptSegmenter(Segmenter):
             crops = self._logit_crops(request, self._embeddings([request.image])[0])
         return to_host(crops)
 
-    def segment_many_on_device(self, requests: Sequence[SegmentRequest]) -> list[list[Any]]:
+    def _device_masks(self, requests: Sequence[SegmentRequest]) -> list[list[Any]]:
         """Per request, per box, its mask over its region as a bool tensor on the segmenter's device.
 
         The image encoder runs on up to ``batch`` frames at once (frames without boxes are
-        skipped), then each frame's boxes are prompted as in :meth:`segment`. (The masks are not
-        checked: :meth:`segment_many` checks the host copies.)
+        skipped), then each frame's boxes are prompted as in :meth:`segment`.
         """
         out: list[list[Any]] = [[] for _ in requests]
         todo = [i for i, request in enumerate(requests) if len(request)]
@@ -175,7 +174,11 @@ class _PromptSegmenter(Segmenter):
 
     def _segment_many(self, requests: list[SegmentRequest]) -> list[MaskSet]:
         """:meth:`segment` of each request, with the image encoder batched over up to ``batch`` frames."""
-        return [MaskSet.empty_flags(_masks_to_host(masks)) for masks in self.segment_many_on_device(requests)]
+        return [MaskSet.empty_flags(_masks_to_host(masks)) for masks in self._device_masks(requests)]
+
+    def _segment_many_on_device(self, requests: list[SegmentRequest]) -> list[MaskSet]:
+        """:meth:`_segment_many` with the masks left on the device (bool tensors)."""
+        return [MaskSet.empty_flags(masks) for masks in self._device_masks(requests)]
 
     def _segment(self, request: SegmentRequest) -> MaskSet:
         return self._segment_many([request])[0]

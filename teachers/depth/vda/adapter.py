@@ -19,7 +19,7 @@ Two modes decide how a sequence is covered:
 
 Depth is resized to the frame size on the device; depth and the requested feature maps are copied
 back to the host once per window, at the end (pinned memory, non-blocking, one synchronisation on
-CUDA: :mod:`teachers.transfer`). :meth:`VideoDepthAnythingTeacher.predict_on_device` returns them
+CUDA: :mod:`teachers.transfer`). ``predict(..., keep_on_device=True)`` returns them
 as device tensors instead. ``preprocess=device`` (the default on CUDA) uploads the uint8 frames
 and resizes and normalises them there, with a bicubic that matches the official cv2 one to float32
 rounding (:mod:`teachers.depth.vda.preprocess`). Feature maps ``layer_1`` .. ``layer_4`` are the DPT
@@ -36,7 +36,7 @@ import pickle
 import re
 import zipfile
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, ClassVar, Mapping
 
 import numpy as np
 
@@ -142,23 +142,23 @@ class VideoDepthAnythingTeacher(DepthTeacher):
         out = {name: FeatureMap(data=host[f"feature:{name}"], stride=self.feature_strides[name]) for name in maps}
         return DepthPrediction(depth=np.ascontiguousarray(depth_array, dtype=np.float32), kind=self.kind, features=out)
 
-    def predict_on_device(
-        self, window: WindowInput, features: Sequence[str] = ()
-    ) -> "tuple[torch.Tensor, dict[str, torch.Tensor]]":
-        """:meth:`predict` without the copy back: depth (T, H, W) float32 and the requested feature
+    def _predict_on_device(self, window: WindowInput, features: tuple[str, ...]) -> DepthPrediction:
+        """:meth:`_predict` without the copy back: depth (T, H, W) float32 and the requested feature
         maps (T, C, h, w; float16 on CUDA, float32 on CPU) as tensors on the teacher's device.
 
         In ``mode=official`` the cross-window alignment runs on the host (:mod:`teachers.depth.vda.long_video`),
-        so there the depth makes a round trip; in ``mode=engine`` nothing leaves the device. The
-        request is checked against the contract as :meth:`predict` checks it.
+        so there the depth makes a round trip; in ``mode=engine`` nothing leaves the device.
         """
         from teachers.transfer import to_device, to_host
 
-        names = self._check_request(len(window.images), features, "window")
-        depth, maps = self._predict_tensors(window, names)
+        depth, maps = self._predict_tensors(window, features)
         if self._official:
             depth = to_device(self._aligner.align(to_host([depth])[0]), self._torch_device)
-        return depth, maps
+        return DepthPrediction(
+            depth=depth.float().contiguous(),
+            kind=self.kind,
+            features={name: FeatureMap(data=maps[name], stride=self.feature_strides[name]) for name in maps},
+        )
 
     def _predict_tensors(
         self, window: WindowInput, features: tuple[str, ...]

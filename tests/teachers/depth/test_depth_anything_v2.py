@@ -133,6 +133,17 @@ def test_batching_does_not_change_the_result(model_dir: Path, teacher: DepthAnyt
     np.testing.assert_allclose(teacher.predict(window(images)).depth, one.depth, rtol=1e-4, atol=1e-6)
 
 
+def test_keep_on_device_returns_the_same_maps_as_tensors(teacher: DepthAnythingV2Teacher) -> None:
+    images = window(frames(t=2, seed=6))
+    host = teacher.predict(images, ("neck_1", "neck_3"))
+    kept = teacher.predict(images, ("neck_1", "neck_3"), keep_on_device=True)
+    assert isinstance(kept.depth, torch.Tensor) and kept.depth.dtype == torch.float32
+    np.testing.assert_array_equal(kept.depth.numpy(), host.depth)
+    for name in ("neck_1", "neck_3"):
+        assert isinstance(kept.features[name].data, torch.Tensor)
+        np.testing.assert_array_equal(kept.features[name].data.numpy(), host.features[name].data)
+
+
 def test_unknown_feature_is_a_config_error(teacher: DepthAnythingV2Teacher) -> None:
     with pytest.raises(ConfigError, match="offers no feature neck_9; it offers: neck_1, neck_2, neck_3, neck_4"):
         teacher.predict(window(frames(t=1)), features=["neck_9"])

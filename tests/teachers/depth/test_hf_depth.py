@@ -168,6 +168,14 @@ def test_batching_does_not_change_the_result(checkpoints, teachers) -> None:
     np.testing.assert_allclose(teachers["da-padded"].predict(window(images)).depth, one.depth, rtol=1e-5, atol=1e-6)
 
 
+def test_keep_on_device_returns_the_same_depth_as_a_tensor(teachers) -> None:
+    images = window(frames(t=2, seed=6))
+    host = teachers["da-padded"].predict(images)
+    kept = teachers["da-padded"].predict(images, keep_on_device=True)
+    assert isinstance(kept.depth, torch.Tensor) and kept.depth.dtype == torch.float32 and kept.features == {}
+    np.testing.assert_array_equal(kept.depth.numpy(), host.depth)
+
+
 def test_no_features_and_unknown_ones_are_refused(teachers) -> None:
     teacher = teachers["da-relative"]
     assert dict(teacher.contract.features) == {}

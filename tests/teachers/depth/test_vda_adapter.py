@@ -343,11 +343,13 @@ def test_official_mode_with_device_preprocessing_is_the_official_video(checkpoin
     assert vda_recipe.within_tolerance(depth, np.load(vda_recipe.parity_dir() / "video_expected.npy")) <= 1e-4
 
 
-def test_predict_on_device_is_predict_without_the_copy(engine: VideoDepthAnythingTeacher, frames: np.ndarray) -> None:
+def test_keep_on_device_is_predict_without_the_copy(engine: VideoDepthAnythingTeacher, frames: np.ndarray) -> None:
     window = _window(frames[:3])
-    depth, maps = engine.predict_on_device(window, features=("layer_3",))
+    kept = engine.predict(window, features=("layer_3",), keep_on_device=True)
+    depth, maps = kept.depth, {name: fmap.data for name, fmap in kept.features.items()}
     assert isinstance(depth, torch.Tensor) and depth.dtype == torch.float32 and tuple(depth.shape) == (3, 70, 126)
-    assert sorted(maps) == ["layer_3"] and maps["layer_3"].dtype == torch.float32
+    assert sorted(maps) == ["layer_3"] and isinstance(maps["layer_3"], torch.Tensor)
+    assert maps["layer_3"].dtype == torch.float32 and kept.features["layer_3"].stride == 14
     pred = engine.predict(window, features=("layer_3",))
     np.testing.assert_array_equal(depth.numpy(), pred.depth)
     np.testing.assert_array_equal(maps["layer_3"].numpy(), pred.features["layer_3"].data)

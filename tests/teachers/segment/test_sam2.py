@@ -291,13 +291,15 @@ def test_segment_many_equals_one_segment_call_per_frame(name: str, model_dirs: d
     assert many.segment_many([]) == []
 
 
-def test_segment_many_on_device_gives_bool_tensors(model_dirs: dict[str, Path]) -> None:
+def test_keep_on_device_gives_bool_tensors(model_dirs: dict[str, Path]) -> None:
     segmenter = Sam2Segmenter(model=str(model_dirs["sam2"]), batch=2)
     requests = [make_request(3, seed=20), make_request(4, seed=21)]
-    on_device = segmenter.segment_many_on_device(requests)
-    for request, masks, host in zip(requests, on_device, segmenter.segment_many(requests)):
+    on_device = segmenter.segment_many(requests, keep_on_device=True)
+    for request, kept, host in zip(requests, on_device, segmenter.segment_many(requests)):
+        masks = kept.masks
         assert [tuple(m.shape) for m in masks] == [(y1 - y0, x1 - x0) for x0, y0, x1, y1 in request.regions.tolist()]
-        assert all(m.dtype == torch.bool and m.device.type == "cpu" for m in masks)
+        assert all(isinstance(m, torch.Tensor) and m.dtype == torch.bool and m.device.type == "cpu" for m in masks)
+        assert not kept.fallback.any()
         for m, h in zip(masks, host.masks):
             np.testing.assert_array_equal(m.numpy(), h)
 
