@@ -16,6 +16,10 @@ pixels of each frame: two parameters need no more), then the overlap is cross-fa
 from the old values to the new. Metric and pseudo kinds are not rescaled (scale 1, shift 0) but
 still cross-faded.
 A teacher with ``aligns_windows`` stitches itself: the latest window's value wins.
+
+The depth maps may be host arrays or tensors (a teacher that keeps its outputs on its device):
+the stitch then stays on that device, only the fit's grid samples come to the host, and the
+arithmetic is numpy's float32 arithmetic, so both give the same values.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import numpy as np
 
 from labelgen.errors import ConfigError
 from teachers.base import DepthKind, DepthPrediction
+from teachers.checks import is_tensor
 
 
 @dataclass(frozen=True)
@@ -154,13 +159,47 @@ def grid_indices(shape: tuple[int, ...], grid: int) -> tuple[np.ndarray, np.ndar
     return np.linspace(0, h - 1, min(grid, h)).astype(int), np.linspace(0, w - 1, min(grid, w)).astype(int)
 
 
+def _grid_samples(maps: list, grid: int | None) -> np.ndarray:
+    """The maps' pixels on the fit grid (all of them when ``grid`` is None), stacked, on the host."""
+    if not is_tensor(maps[0]):
+        if grid is None:
+            return np.stack(maps)
+        rows, cols = np.ix_(*grid_indices(maps[0].shape, grid))
+        return np.stack([m[rows, cols] for m in maps])
+    import torch
+
+    from teachers.transfer import to_host
+
+    stacked = torch.stack(maps)
+    if grid is not None:
+        rows, cols = (torch.from_numpy(v).to(stacked.device) for v in grid_indices(tuple(stacked.shape), grid))
+        stacked = stacked[:, rows][:, :, cols]
+    (host,) = to_host([stacked])
+    return host
+
+
+def _scaled(raw, scale: float, shift: float):
+    """``raw * scale + shift`` in float32 arithmetic (a host array or a tensor)."""
+    scale, shift = np.float32(scale), np.float32(shift)
+    if is_tensor(raw):
+        return raw * float(scale) + float(shift)
+    return (raw * scale + shift).astype(np.float32, copy=False)
+
+
+def _blended(old, new, alpha: np.float32):
+    """``(1 - alpha) * old + alpha * new`` in float32 arithmetic (host arrays or tensors)."""
+    if is_tensor(old):
+        return old * float(1 - alpha) + new * float(alpha)
+    return (1 - alpha) * old + alpha * new
+
+
 @dataclass
 class FinalFrame:
     """A frame whose depth no later window will change."""
 
     index: int
-    depth: np.ndarray  # (h, w) float32, teacher resolution, stitched
-    features: dict[str, np.ndarray]  # name -> (C, h_s, w_s)
+    depth: np.ndarray  # (h, w) float32, teacher resolution, stitched (a tensor if the teacher's was)
+    features: dict[str, np.ndarray]  # name -> (C, h_s, w_s) (tensors if the teacher's were)
 
 
 @dataclass
@@ -188,29 +227,22 @@ class Stitcher:
         raw = {i: prediction.depth[slot] for i, slot in first_slot.items()}
         scale, shift = 1.0, 0.0
         if overlap and self.kind.is_relative and not self.teacher_aligns:
-            if self.fit_grid is None:
-                source = np.stack([raw[i] for i in overlap])
-                target = np.stack([self._depth[i] for i in overlap])
-            else:
-                grid = np.ix_(*grid_indices(prediction.depth.shape, self.fit_grid))
-                source = np.stack([raw[i][grid] for i in overlap])
-                target = np.stack([self._depth[i][grid] for i in overlap])
+            source = _grid_samples([raw[i] for i in overlap], self.fit_grid)
+            target = _grid_samples([self._depth[i] for i in overlap], self.fit_grid)
             scale, shift = fit_overlap_scale_shift(source, target)
         self.scales.append(scale)
         self.shifts.append(shift)
         for position, index in enumerate(overlap):
-            new = (raw[index] * np.float32(scale) + np.float32(shift)).astype(np.float32, copy=False)
+            new = _scaled(raw[index], scale, shift)
             if self.teacher_aligns:
                 self._depth[index] = new
             else:
                 alpha = np.float32((position + 1) / (len(overlap) + 1))
-                self._depth[index] = (1 - alpha) * self._depth[index] + alpha * new
+                self._depth[index] = _blended(self._depth[index], new, alpha)
         for index, slot in first_slot.items():
             if index not in self._depth:
-                if scale == 1.0 and shift == 0.0:  # nothing to apply: the prediction itself
-                    self._depth[index] = raw[index].astype(np.float32, copy=False)
-                else:
-                    self._depth[index] = (raw[index] * np.float32(scale) + np.float32(shift)).astype(np.float32, copy=False)
+                # scale 1 and shift 0: nothing to apply, the prediction itself
+                self._depth[index] = raw[index] if scale == 1.0 and shift == 0.0 else _scaled(raw[index], scale, shift)
             if index not in self._features:
                 self._features[index] = {name: f.data[slot] for name, f in prediction.features.items()}
         for index in sorted(i for i in self._depth if i < window.finalizes_before):

@@ -177,3 +177,22 @@ def test_the_stitch_fits_on_a_fixed_grid_of_the_overlap():
     every = Stitcher(DepthKind.RELATIVE_DISPARITY, fit_grid=None)
     _run(every, windows, outputs)
     assert abs(every.scales[1] - 2.0) > 0.1
+
+
+@pytest.mark.parametrize("kind, aligns, fit_grid", [
+    (DepthKind.RELATIVE_DISPARITY, False, 64), (DepthKind.RELATIVE_DISPARITY, False, None),
+    (DepthKind.METRIC, False, 64), (DepthKind.RELATIVE_DISPARITY, True, 64),
+])
+def test_tensor_predictions_stitch_to_the_same_values_as_arrays(kind, aligns, fit_grid):
+    torch = pytest.importorskip("torch")
+    rng = np.random.default_rng(9)
+    windows = plan_label_windows(17, 6, 3)
+    outputs = [rng.uniform(0.5, 4.0, (len(w.indices), 90, 130)).astype(np.float32) for w in windows]
+    host, device = Stitcher(kind, aligns, fit_grid), Stitcher(kind, aligns, fit_grid)
+    want = _run(host, windows, outputs)
+    got = _run(device, windows, [torch.from_numpy(o) for o in outputs])
+    assert sorted(got) == sorted(want) == list(range(17))
+    for index in want:
+        assert isinstance(got[index], torch.Tensor) and got[index].dtype == torch.float32
+        np.testing.assert_array_equal(got[index].numpy(), want[index])
+    assert device.scales == host.scales and device.shifts == host.shifts
