@@ -303,6 +303,11 @@ def teachers() -> None:
                    "error, in a uint16 dataset; int8: half of float16's bytes, symmetric per (frame, channel) with a float32 "
                    "scale beside the data (per-token cosine to float32 >= 0.9999 on VDA-S maps).")
 @click.option("--decode-workers", type=int, default=2, show_default=True, help="Threads decoding the next window's images while the teacher runs (0: none).")
+@click.option("--labels-on", default="auto", show_default=True, type=click.Choice(["auto", "host", "device"]),
+              help="Where the per-instance labels are computed. host: numpy on the CPU. device: torch on the depth "
+                   "teacher's device, where its depth and the segmenter's masks stay (only labels, features and "
+                   "--save-depth maps are copied back). auto: device with --device cuda, else host. Both give the "
+                   "same labels to float rounding (1e-5).")
 @click.option("--profile", default="default", show_default=True, type=click.Choice(["default", "deptr-mot"]),
               help="Whose conventions the supervision follows. default: labelgen's B/S windows stitched into one depth "
                    "per frame, official VDA preprocessing, masks cut to their box. deptr-mot: exactly what the DepTR-MOT "
@@ -332,7 +337,7 @@ def teachers() -> None:
 @click.option("--gpus-per-worker", type=float, help="ray: GPUs per actor with --device cuda (default 1; 0.5 puts two actors on a GPU).")
 @_filter_options
 def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, keep_overlaps, device,
-        depth_compression, feature_compression, feature_dtype, decode_workers, profile, clip_length, clip_interval, trainer_inputs,
+        depth_compression, feature_compression, feature_dtype, decode_workers, labels_on, profile, clip_length, clip_interval, trainer_inputs,
         feature_format, force, verify_images, wait_for_locks, summary_json, shard, executor, ray_address, workers,
         gpus_per_worker, seqmap, sequences, keep_ignored, classes, min_visibility, min_size, strict) -> None:
     """Write soft depth labels (and teacher features) for every sequence under ROOT.
@@ -371,7 +376,7 @@ def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, k
         root, out_dir, config, device=device, seqmap=seqmap, sequences=_names(sequences),
         strict=strict, force=force, decode_workers=decode_workers, progress=sys.stderr.isatty() or log.isEnabledFor(logging.INFO),
         verify_images=verify_images, wait_for_locks=wait_for_locks, shard=shard, executor=executor,
-        ray_address=ray_address, workers=workers, gpus_per_worker=gpus_per_worker,
+        ray_address=ray_address, workers=workers, gpus_per_worker=gpus_per_worker, labels_on=labels_on,
     )
     for result in summary.results:
         if result.status != "done":

@@ -12,18 +12,29 @@ Six stages, each a function of one item, joined in order::
   no window is ever stacked, a frame is decoded once.
 * **teacher**: ``depth_teacher.predict`` on each window, in order.
 * **stitch**: the predictions stitched into one final depth per frame
-  (:class:`labelgen.windows.Stitcher`, fitted on a subsample), and each final frame's
-  segmenter request (its image a view of the ring).
-* **segment**: the segmenter's call, and nothing else, so that on an accelerator one call
-  follows another with next to no gap.
+  (:class:`labelgen.windows.Stitcher`, fitted on a subsample), and the segmenter requests of
+  the frames the window finalises (their images views of the ring).
+* **segment**: the segmenter's call on those frames together (``segment_many``: SAM 2 batches
+  its image encoder over them), and nothing else, so that on an accelerator one call follows
+  another with next to no gap.
 * **label**: the depth resized to the image grid inside the boxes only
   (:func:`labelgen.labels.resize_depth_regions`), the per-instance labels, the normalisation
   sample.
 * **write**: :meth:`ShardWriter.add_frame`, frame after frame, in the calling thread.
 
+Labels on the device (``Job.label_device``, e.g. ``"cuda:0"``): the teachers are asked to keep
+their outputs where they computed them (``predict``/``segment_many`` with ``keep_on_device``),
+the stitch runs on those tensors, and the label stage resizes the depth and computes the labels
+there (:mod:`labelgen.labels_torch`); what comes back to the host is the labels, the
+normalisation sample, the feature maps and, with ``save_depth``, the depth (pinned,
+non-blocking: :mod:`teachers.transfer`). A teacher that cannot keep its outputs on the device
+returns host arrays, which are uploaded. The same code runs on CPU tensors (``"cpu"``), which
+is what the tests compare with the host path (labels equal to float rounding, 1e-5).
+
 Overlapped (the default), decode, teacher, stitch, segment and label each run in a thread of
 their own, joined by bounded queues (:data:`DECODED_QUEUE` windows between decode and teacher,
-one between teacher and stitch, :data:`FRAME_QUEUE` frames after that), and the write stage runs
+one between teacher and stitch and one between stitch and segment, :data:`FRAME_QUEUE` frames
+after that), and the write stage runs
 in the calling thread, so that a Ctrl-C or a stop signal arrives where the writer's context
 manager removes the temp file. Memory stays flat: at most ``max_windows`` windows are in flight
 (decoded and not yet segmented), in a ring of 2 T + (max_windows - 1) S frames allocated once.
@@ -59,6 +70,7 @@ from labelgen.mot import Sequence
 from labelgen.mot.sequence import Frame
 from labelgen.windows import FinalFrame, Stitcher, Window
 from teachers.base import DepthPrediction, DepthTeacher, MaskSet, SegmentRequest, Segmenter, WindowInput
+from teachers.checks import is_tensor
 
 #: Decoded windows queued for the teacher: slack for when decoding is slowed down for a while.
 DECODED_QUEUE = 2
@@ -88,6 +100,9 @@ class Job:
     feature_strides: dict[str, float] = field(default_factory=dict)
     save_depth: bool = False
     keep_overlaps: bool = False
+    # A torch device ("cuda:0", "cpu") on which the depth and masks stay and the labels are
+    # computed (labelgen.labels_torch); None: numpy on the host.
+    label_device: str | None = None
 
 
 @dataclass
@@ -258,8 +273,13 @@ class _Stitched:
     frame: Frame
     final: FinalFrame
     request: SegmentRequest  # its image is a view of the ring
-    full_depth: np.ndarray | None  # the depth on the image grid, when the segmenter needs it
-    last_of: Window | None  # the window whose last final frame this is
+    full_depth: np.ndarray | None  # the depth on the image grid (host), when the segmenter needs it
+
+
+@dataclass
+class _StitchedWindow:
+    window: Window
+    frames: list[_Stitched]  # the frames the window finalised, in order
 
 
 @dataclass
@@ -268,7 +288,7 @@ class _Segmented:
     final: FinalFrame
     regions: np.ndarray
     masks: MaskSet
-    full_depth: np.ndarray | None  # the depth on the image grid, when the segmenter needed it
+    full_depth: np.ndarray | None  # the depth on the image grid (host), when the segmenter needed it
 
 
 @dataclass
@@ -276,6 +296,8 @@ class _Labelled:
     segmented: _Segmented
     labels: InstanceLabels
     sample: np.ndarray
+    depth: np.ndarray | None  # the final depth to store (host), with save_depth
+    features: dict[str, np.ndarray]  # the feature maps to store (host)
 
 
 # -- the stages ----------------------------------------------------------------------------------
@@ -289,6 +311,8 @@ class _Stages:
         self.job, self.ring, self.writer, self.on_frame, self.decode_pool = job, ring, writer, on_frame, decode_pool
         self.width, self.height = job.seq.size
         self.kind = job.depth_teacher.kind
+        self.on_device = job.label_device is not None
+        self.keep = {"keep_on_device": True} if self.on_device else {}  # what the teacher calls add
         self.totals = Totals()
 
     # decode: Window -> _Decoded
@@ -323,23 +347,26 @@ class _Stages:
         frames = [job.seq.frame_at(i) for i in window.indices]
         prediction = job.depth_teacher.predict(
             WindowInput(decoded.images, [f.image_path for f in frames], [f.frame for f in frames], job.seq.path),
-            job.features,
+            job.features, **self.keep,
         )  # checked against the teacher's contract (frames, kind, features) by DepthTeacher.predict
         yield _Predicted(decoded, prediction)
 
-    # stitch: _Predicted -> _Stitched per final frame
-    def stitch(self, predicted: _Predicted) -> Iterator[_Stitched]:
+    # stitch: _Predicted -> _StitchedWindow (the frames it finalised)
+    def stitch(self, predicted: _Predicted) -> Iterator[_StitchedWindow]:
         job, decoded = self.job, predicted.decoded
         finals = list(job.stitcher.add(decoded.window, predicted.prediction))
         if not finals:  # plan_label_windows finalises at least the frames from one start to the next
             raise RuntimeError(f"window {decoded.window.number} finalised no frame")
-        for number, final in enumerate(finals):
+        stitched = []
+        for final in finals:
             if final.index not in decoded.slots:  # and each in the last window that has it
                 raise RuntimeError(f"frame {final.index} was finalised after window {decoded.window.number}, which lacks it")
             frame = job.seq.frame_at(final.index)
             boxes = frame.boxes
             regions = boxes.regions(self.width, self.height)
-            full = resize_depth_to_image(final.depth, self.width, self.height) if job.segmenter.uses_depth else None
+            full = None
+            if job.segmenter.uses_depth:  # (a host segmenter: the CPU stand-ins)
+                full = resize_depth_to_image(_host_copy(final.depth), self.width, self.height)
             request = SegmentRequest(
                 image=decoded.images[decoded.slots[final.index]],
                 boxes=boxes.xywh,
@@ -350,23 +377,25 @@ class _Stages:
                 depth=full,
                 depth_kind=self.kind,
             )
-            last = decoded.window if number == len(finals) - 1 else None
-            yield _Stitched(frame, final, request, full, last)
+            stitched.append(_Stitched(frame, final, request, full))
+        yield _StitchedWindow(decoded.window, stitched)
 
-    # segment: _Stitched -> _Segmented (only the segmenter's call, so that on an accelerator
-    # one call follows the other with next to no gap)
-    def segment(self, stitched: _Stitched) -> Iterator[_Segmented]:
-        request = stitched.request
-        if len(request):
-            masks = self.job.segmenter.segment(request)  # checked against the request by Segmenter.segment
-        else:
-            masks = MaskSet([], np.zeros(0, bool))
-        if stitched.last_of is not None:  # its images are no longer needed
-            self.ring.segmented(stitched.last_of)
-        yield _Segmented(stitched.frame, stitched.final, request.regions, masks, stitched.full_depth)
+    # segment: _StitchedWindow -> _Segmented per frame (only the segmenter's call, so that on an
+    # accelerator one call follows the other with next to no gap)
+    def segment(self, stitched: _StitchedWindow) -> Iterator[_Segmented]:
+        asked = [item.request for item in stitched.frames if len(item.request)]
+        # checked against the requests by Segmenter.segment_many
+        found = iter(self.job.segmenter.segment_many(asked, **self.keep) if asked else [])
+        self.ring.segmented(stitched.window)  # its images are no longer needed
+        for item in stitched.frames:
+            masks = next(found) if len(item.request) else MaskSet([], np.zeros(0, bool))
+            yield _Segmented(item.frame, item.final, item.request.regions, masks, item.full_depth)
 
     # label: _Segmented -> _Labelled
     def label(self, segmented: _Segmented) -> Iterator[_Labelled]:
+        if self.on_device:
+            yield self._label_on_device(segmented)
+            return
         final, regions = segmented.final, segmented.regions
         depth = segmented.full_depth
         if depth is None:
@@ -374,19 +403,46 @@ class _Stages:
         labels = compute_labels(
             depth, self.kind, regions, segmented.masks, segmented.frame.boxes.clipped, self.job.keep_overlaps
         )
-        yield _Labelled(segmented, labels, norm_sample(final.depth, self.kind))
+        yield _Labelled(
+            segmented, labels, norm_sample(final.depth, self.kind), final.depth if self.job.save_depth else None,
+            {name: final.features[name] for name in self.job.features},
+        )
+
+    def _label_on_device(self, segmented: _Segmented) -> _Labelled:
+        """The label stage with the depth and masks on ``label_device``; only the labels, the
+        normalisation sample, the features and the depth to store come back."""
+        from labelgen.labels_torch import compute_labels_torch, norm_sample_torch, resize_depth_torch
+        from teachers.transfer import to_device, to_host
+
+        job, final, device = self.job, segmented.final, self.job.label_device
+        depth = final.depth if is_tensor(final.depth) else to_device(final.depth, device)
+        full = segmented.full_depth
+        if full is None:
+            full = resize_depth_torch(depth, self.width, self.height)
+        labels = compute_labels_torch(
+            full, self.kind, segmented.regions, segmented.masks, segmented.frame.boxes.clipped, job.keep_overlaps,
+            device=device,
+        )
+        sample = norm_sample_torch(depth, self.kind)
+        stored = {f"feature:{name}": final.features[name] for name in job.features}
+        if job.save_depth:
+            stored["depth"] = final.depth
+        host = {key: value for key, value in stored.items() if not is_tensor(value)}
+        host |= to_host({key: value for key, value in stored.items() if is_tensor(value)})  # one wait
+        return _Labelled(
+            segmented, labels, sample, host.get("depth"), {name: host[f"feature:{name}"] for name in job.features},
+        )
 
     # write: _Labelled -> the shard (in the calling thread)
     def write(self, labelled: _Labelled) -> None:
-        job, segmented = self.job, labelled.segmented
-        frame, final = segmented.frame, segmented.final
+        job, frame = self.job, labelled.segmented.frame
         self.writer.add_frame(
             frame.frame,
             str(frame.image_path.relative_to(job.seq.path)),
             frame.boxes,
             labelled.labels,
-            depth=final.depth if job.save_depth else None,
-            features={name: (final.features[name], job.feature_strides[name]) for name in job.features},
+            depth=labelled.depth,
+            features={name: (labelled.features[name], job.feature_strides[name]) for name in job.features},
         )
         totals = self.totals
         totals.norm.add(labelled.sample)
@@ -468,7 +524,7 @@ class _Overlapped:
 
     def run(self) -> Totals:
         s = self.stages
-        links = [queue.Queue(DECODED_QUEUE), queue.Queue(1), queue.Queue(FRAME_QUEUE), queue.Queue(FRAME_QUEUE),
+        links = [queue.Queue(DECODED_QUEUE), queue.Queue(1), queue.Queue(1), queue.Queue(FRAME_QUEUE),
                  queue.Queue(FRAME_QUEUE)]
         plan = [
             ("decode", s.decode, self.job.windows, links[0]),
@@ -560,3 +616,13 @@ class _Overlapped:
 
 
 _END = object()  # the end of a stage's items
+
+
+def _host_copy(value: Any) -> np.ndarray:
+    """A tensor's values on the host (a host array as it is)."""
+    if not is_tensor(value):
+        return value
+    from teachers.transfer import to_host
+
+    (host,) = to_host([value])
+    return host

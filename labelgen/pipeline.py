@@ -315,6 +315,20 @@ def check_window(teacher: DepthTeacher, window: int, stride: int) -> tuple[int, 
     return window, stride, "cover"
 
 
+#: Where the per-instance labels are computed: ``host`` numpy on the CPU; ``device`` torch on the
+#: depth teacher's device (depth and masks stay there); ``auto`` device when that is CUDA.
+LABELS_ON = ("auto", "host", "device")
+
+
+def label_device(labels_on: str, teacher_device: str) -> str | None:
+    """The torch device the engine computes labels on (``Job.label_device``), None for the host."""
+    if labels_on not in LABELS_ON:
+        raise ConfigError(f"unknown --labels-on {labels_on!r}; choose from {', '.join(LABELS_ON)}")
+    if labels_on == "host" or (labels_on == "auto" and not str(teacher_device).startswith("cuda")):
+        return None
+    return str(teacher_device)
+
+
 def _teacher_fingerprint(
     seq: Sequence, depth_teacher: DepthTeacher, segmenter: Segmenter, cache: fp.HashCache | None = None, verify: bool = False
 ) -> dict:
@@ -352,6 +366,7 @@ def label_sequence(
     decode_workers: int = 2,
     input_fingerprint: str | None = None,
     overlap: bool = True,
+    labels_on: str = "auto",
 ) -> SequenceResult:
     """Label every frame of ``seq`` and write the shard ``out_path`` (temp file, then rename).
 
@@ -359,7 +374,9 @@ def label_sequence(
     next window while the current one is stitched, segmented, labelled and written, and
     ``decode_workers`` threads decode the next window's images (0: the decode stage's own
     thread); without, the same stages run one after another in this thread (same shard).
-    An exception of any stage is raised here with a note naming the sequence and the stage.
+    ``labels_on`` (:data:`LABELS_ON`) says where the labels are computed: ``device`` keeps the
+    depth and masks on the depth teacher's device (labels equal to the host's to float
+    rounding). An exception of any stage is raised here with a note naming the sequence and the stage.
     ``input_fingerprint`` is the recorded :mod:`labelgen.fingerprint` text (computed from ``seq``
     and the teachers when None). It takes no lock: :func:`run_dataset` holds the shard's lock
     around it.
@@ -387,6 +404,7 @@ def label_sequence(
         features=tuple(config.features),
         feature_strides={name: contract.features[name] for name in config.features if name in contract.features},
         save_depth=config.save_depth, keep_overlaps=config.keep_overlaps,
+        label_device=label_device(labels_on, depth_teacher.device),
     )
     depth_teacher.start_sequence()
     with ShardWriter(
@@ -431,6 +449,7 @@ def run_dataset(
     ray_address: str | None = None,
     workers: int | None = None,
     gpus_per_worker: float | None = None,
+    labels_on: str = "auto",
 ) -> RunSummary:
     """Label every sequence under ``root`` into ``out_dir/<sequence>.h5``.
 
@@ -449,12 +468,14 @@ def run_dataset(
 
     ``shard=(i, n)`` labels only task ``i`` (0-based) of ``n``'s share of the sequences, for job
     arrays; ``executor="ray"`` labels them on Ray actors (``ray_address``, ``workers``,
-    ``gpus_per_worker``). Both are described in :mod:`labelgen.executors`.
+    ``gpus_per_worker``). Both are described in :mod:`labelgen.executors`. ``labels_on`` is
+    :func:`label_sequence`'s.
     """
     from tqdm.auto import tqdm
 
     from labelgen import executors
 
+    label_device(labels_on, device)  # an unknown choice is refused before anything runs
     ray_options = executors.RayOptions(ray_address, workers, gpus_per_worker)
     executors.check_executor(executor, device, ray_options)
     if shard is not None:
@@ -530,7 +551,9 @@ def run_dataset(
         _log_redo(seq, state)
     if not todo:
         return summary
-    ctx = _RunContext(out_dir, config, config_hash, device, force, verify_images, wait_for_locks, decode_workers, keep_going)
+    ctx = _RunContext(
+        out_dir, config, config_hash, device, force, verify_images, wait_for_locks, decode_workers, keep_going, labels_on,
+    )
     jobs = [_Job(seq, fingerprint, state) for seq, fingerprint, state in todo]
 
     def warn_stand_ins(depth_teacher, segmenter) -> None:
@@ -566,6 +589,7 @@ class _RunContext:
     wait_for_locks: bool = False
     decode_workers: int = 2
     keep_going: bool = True
+    labels_on: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -624,7 +648,7 @@ def _label_job(
             state = ShardState(False, "up to date, redone as asked (--force)")
         result = label_sequence(
             seq, depth_teacher, segmenter, ctx.config, target, ctx.config_hash, on_frame,
-            ctx.decode_workers, fp.encode(fingerprint),
+            ctx.decode_workers, fp.encode(fingerprint), labels_on=ctx.labels_on,
         )
         result.replaced, result.reason = state.replaced, state.reason
         log.info(

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-# Test helpers shared across folders (vda_recipe, deptr_fixture): importable from every test.
-for helpers in ("teachers", "labelgen/profiles"):
+# Test helpers shared across folders (vda_recipe, shard_compare, deptr_fixture): importable from every test.
+for helpers in ("teachers", "labelgen", "labelgen/profiles"):
     if str(REPO / "tests" / helpers) not in sys.path:
         sys.path.insert(0, str(REPO / "tests" / helpers))
 # The suite's data lives in the repository (tests/data/README.md: provenance, what was trimmed); the

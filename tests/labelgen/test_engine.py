@@ -28,6 +28,8 @@ from teachers.base import (
 from teachers.depth.file import FileDepth
 from teachers.segment.simple import EllipseSegmenter
 
+from shard_compare import assert_same_labels, assert_same_shard  # noqa: E402 (tests/labelgen)
+
 
 # -- teachers for the tests ----------------------------------------------------------------------
 
@@ -114,26 +116,6 @@ def demo_seq(demo_root) -> Sequence:
     return Sequence.open(demo_root / "train" / "DEMO-01")
 
 
-def _contents(path: Path) -> tuple[dict[str, np.ndarray], dict]:
-    data: dict[str, np.ndarray] = {}
-    with h5py.File(path) as f:
-        f.visititems(lambda name, obj: data.__setitem__(name, obj[()]) if isinstance(obj, h5py.Dataset) else None)
-        attrs = {k: f.attrs[k] for k in f.attrs}
-    return data, attrs
-
-
-def _assert_same_shard(a: Path, b: Path) -> None:
-    data_a, attrs_a = _contents(a)
-    data_b, attrs_b = _contents(b)
-    assert sorted(data_a) == sorted(data_b)
-    for name in data_a:
-        np.testing.assert_array_equal(data_a[name], data_b[name], err_msg=name)
-    assert attrs_a["depth_norm_low"] == pytest.approx(attrs_b["depth_norm_low"], abs=1e-6)
-    assert attrs_a["depth_norm_high"] == pytest.approx(attrs_b["depth_norm_high"], abs=1e-6)
-    for key in ("window_scale", "window_shift"):
-        np.testing.assert_array_equal(attrs_a[key], attrs_b[key])
-
-
 # -- same shards ---------------------------------------------------------------------------------
 
 
@@ -155,7 +137,7 @@ def test_serial_and_overlapped_engines_write_identical_shards_on_the_demo(demo_s
             overlap=overlap,
         )
         assert result.frames == demo_seq.num_frames
-    _assert_same_shard(paths[False], paths[True])
+    assert_same_shard(paths[False], paths[True])
 
 
 @pytest.mark.parametrize("decode_workers", [0, 2])
@@ -166,11 +148,83 @@ def test_serial_and_overlapped_engines_write_identical_shards_on_a_1080p_sequenc
         paths[overlap] = tmp_path / f"{overlap}.h5"
         label_sequence(hd_seq, ShapedDepth(), SlowEllipse(), config, paths[overlap], overlap=overlap,
                        decode_workers=decode_workers)
-    _assert_same_shard(paths[False], paths[True])
+    assert_same_shard(paths[False], paths[True])
     with h5py.File(paths[True]) as f:
         assert f["instances/depth"].shape[0] == sum(len(hd_seq.frame_at(i).boxes) for i in range(hd_seq.num_frames))
         assert f["instances/depth"].shape[0] >= 30 * hd_seq.num_frames
         assert len(f.attrs["window_scale"]) == len(plan_label_windows(hd_seq.num_frames, 4, 3))
+
+
+# -- labels on the device ------------------------------------------------------------------------
+
+
+class TensorDepth(ShapedDepth):
+    """ShapedDepth that, asked to keep its outputs on its device, returns CPU tensors (as a CUDA
+    teacher returns device tensors)."""
+
+    def _predict_on_device(self, window, features=()):
+        import torch
+
+        host = self._predict(window, features)
+        kept = {name: FeatureMap(torch.from_numpy(f.data), f.stride) for name, f in host.features.items()}
+        return DepthPrediction(torch.from_numpy(host.depth), host.kind, kept)
+
+
+class TensorEllipse(SlowEllipse):
+    """The ellipse stand-in whose masks, kept on the device, are bool CPU tensors."""
+
+    def _segment_many_on_device(self, requests):
+        import torch
+
+        out = self._segment_many(requests)
+        for masks in out:
+            masks.masks = [torch.from_numpy(np.ascontiguousarray(m)) for m in masks.masks]
+        return out
+
+
+def test_labels_on_the_device_equal_the_host_labels_with_tensor_outputs(hd_seq, tmp_path):
+    pytest.importorskip("torch")
+    config = RunConfig(window=4, stride=3, features=("code",), save_depth=True)
+    paths = {}
+    for labels_on in ("host", "device"):
+        paths[labels_on] = tmp_path / f"{labels_on}.h5"
+        depth, segmenter = TensorDepth(), TensorEllipse()
+        calls = []
+        depth._predict_on_device = lambda w, f, real=depth._predict_on_device: calls.append("depth") or real(w, f)
+        segmenter._segment_many_on_device = (
+            lambda r, real=segmenter._segment_many_on_device: calls.append("masks") or real(r)
+        )
+        label_sequence(hd_seq, depth, segmenter, config, paths[labels_on], labels_on=labels_on)
+        windows = len(plan_label_windows(hd_seq.num_frames, 4, 3))
+        assert calls.count("depth") == (windows if labels_on == "device" else 0)
+        assert calls.count("masks") == (windows if labels_on == "device" else 0)  # a window's frames at once
+    assert_same_labels(paths["host"], paths["device"])
+
+
+@pytest.mark.parametrize("depth, segmenter", [("file", "occluder"), ("groundplane", "box")])
+@pytest.mark.parametrize("overlap", [False, True])
+def test_labels_on_the_device_equal_the_host_labels_with_host_teachers(demo_seq, tmp_path, depth, segmenter, overlap):
+    pytest.importorskip("torch")
+    config = RunConfig(depth=depth, segmenter=segmenter, window=4, stride=2, save_depth=True)
+    paths = {}
+    for labels_on in ("host", "device"):  # the stand-ins return host arrays: uploaded for the labels
+        paths[labels_on] = tmp_path / f"{labels_on}.h5"
+        label_sequence(
+            demo_seq, registry.build_depth(depth), registry.build_segmenter(segmenter), config, paths[labels_on],
+            overlap=overlap, labels_on=labels_on,
+        )
+    assert_same_labels(paths["host"], paths["device"])
+
+
+def test_where_labels_are_computed():
+    from labelgen.errors import ConfigError
+    from labelgen.pipeline import label_device
+
+    assert label_device("auto", "cpu") is None and label_device("auto", "cuda") == "cuda"
+    assert label_device("auto", "cuda:1") == "cuda:1" and label_device("host", "cuda") is None
+    assert label_device("device", "cpu") == "cpu"
+    with pytest.raises(ConfigError, match="unknown --labels-on 'gpu'; choose from auto, host, device"):
+        label_device("gpu", "cpu")
 
 
 class CheckingDepth(FileDepth):

@@ -88,3 +88,29 @@ def test_run_with_vda_and_sam2_stores_vda_features(
         assert teachers["depth"]["stand_in"] is False and teachers["segmenter"]["stand_in"] is False
         expected_windows = 4 if mode == "engine" else 1  # engine: starts 0, 2, 4, 6; official: range(0, 10, 22)
         assert len(shard.attrs["window_scale"]) == expected_windows
+
+
+@pytest.mark.parametrize("mode, window, stride", [("engine", 4, 2), ("official", 32, 22)])
+def test_labels_on_the_device_equal_the_host_labels_with_vda_and_sam2(
+    mode: str, window: int, stride: int, vda_checkpoint: Path, models: dict[str, Path], demo_root: Path,
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``--labels-on device`` on CPU tensors: VDA's depth and features and SAM 2's masks stay
+    tensors through stitch, segment and label; the shard is the host path's to float rounding."""
+    from shard_compare import assert_same_labels
+
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    shards = {}
+    for labels_on in ("host", "device"):
+        out = tmp_path / labels_on
+        args = [
+            "run", str(demo_root), "--out", str(out), "--labels-on", labels_on,
+            "--depth", f"vda:checkpoint={vda_checkpoint},size=vits,input_size=70,mode={mode}",
+            "--segmenter", f"sam2:model={models['sam2']},batch=3",
+            "--window", str(window), "--stride", str(stride), "--features", "layer_2,layer_4", "--save-depth",
+        ]  # fmt: skip
+        result = CliRunner().invoke(main, args, catch_exceptions=False)
+        assert result.exit_code == 0, result.output
+        shards[labels_on] = out / "DEMO-01.h5"
+        assert validate_shard(shards[labels_on]) == []
+    assert_same_labels(shards["host"], shards["device"])
