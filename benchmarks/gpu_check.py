@@ -12,9 +12,11 @@ boxes per frame (synthetic frames; the speed of the networks does not depend on 
 * the per-frame labels, ``compute_labels`` (numpy, CPU) and ``compute_labels_torch`` on the
   device, on a VDA depth map and the SAM 2 masks of a frame (with their parity in the note);
 * "teachers only": the time the two teachers alone need for the sequence's windows and frames
-  (window 32, stride 16), and "pipeline": ``label_sequence`` on the same sequence with the same
-  teachers (decode, stitching, segmentation, labels, shard writing with the features), with the
-  ratio pipeline / teachers-only frames/s, i.e. how busy the pipeline keeps the teachers.
+  (window 32, stride 16; SAM 2 batched as the engine runs it), and "pipeline": ``label_sequence``
+  on the same sequence with the same teachers (decode, stitching, segmentation, labels, shard
+  writing with the features), labels on the host (numpy) and on the device (``labels_on="device"``:
+  depth and masks stay on the GPU), with the ratio pipeline / teachers-only frames/s, i.e. how
+  busy the pipeline keeps the teachers, and how far the two label paths differ.
 
 Nothing is downloaded. ``--cpu-smoke`` runs the same code path on the CPU at tiny sizes (tiny
 SAM 2 config of the tests, a few 200 x 120 frames) to check this script itself; without CUDA and
@@ -329,9 +331,9 @@ def pipeline_rows(sizes: Sizes, device: str, tmp: Path, smoke: bool, repeats: in
         fps, _, peak = timed(run, gpu, repeats)
         masks_frame0[f"b{batch}"] = result["masks"]
         note = ""
-        if batch == 1:
+        if batch == sizes.sam_batch:  # what the pipeline runs: the segment stage takes a window's frames at once
             sam_fps = fps
-        elif "b1" in masks_frame0:
+        if batch != 1 and "b1" in masks_frame0:
             pairs = [(a, b) for x, y in zip(masks_frame0["b1"], result["masks"]) for a, b in zip(x.masks, y.masks)]
             differ = sum(int(np.count_nonzero(a != b)) for a, b in pairs)
             total = sum(a.size for a, _ in pairs)
@@ -384,27 +386,51 @@ def pipeline_rows(sizes: Sizes, device: str, tmp: Path, smoke: bool, repeats: in
         rows.append(Row("teachers only (vda + sam2)", seq_text, teacher_only, math.nan,
                         f"{len(plan)} windows = {network_frames} vda frames + {sizes.frames} sam2 frames"))
 
-    def pipeline_row() -> Row:
+    shards: dict[str, Path] = {}
+
+    def pipeline_row(labels_on: str) -> Row:
         depth = teachers.get(pipeline_mode)
-        segmenter = segmenters.get(1)
+        segmenter = segmenters.get(sizes.sam_batch)
         if depth is None or segmenter is None:
             raise RuntimeError("needs the vda and sam2 teachers")
         config = RunConfig(depth=f"vda:checkpoint={checkpoint}", segmenter=f"sam2:model={model_dir}",
                            window=sizes.window, stride=sizes.stride, features=FEATURES)
-        out = tmp / "shards"
+        out = tmp / f"shards-{labels_on}"
         out.mkdir(exist_ok=True)
+        shards[labels_on] = out / "GPU-CHECK-01.h5"
         gpu.reset()
         start = time.perf_counter()
-        result = label_sequence(seq, depth, segmenter, config, out / "GPU-CHECK-01.h5")
+        result = label_sequence(seq, depth, segmenter, config, shards[labels_on], labels_on=labels_on)
         gpu.sync()
         seconds = time.perf_counter() - start
         fps = sizes.frames / seconds
         ratio = fps / teacher_only if math.isfinite(teacher_only) else math.nan
         note = f"{result.instances} instances; pipeline / teachers only = {ratio:.2f}"
-        return Row("pipeline (label_sequence)", seq_text + ", 3 maps stored", fps, gpu.peak(), note)
+        if labels_on == "device" and "host" in shards:
+            note += "; labels vs host: " + _shard_label_difference(shards["host"], shards["device"])
+        where = "numpy on the CPU" if labels_on == "host" else f"torch on {device}, depth and masks kept there"
+        return Row(f"pipeline, labels on {labels_on}", f"{seq_text}, 3 maps stored, {where}", fps, gpu.peak(), note)
 
-    attempt("pipeline", "", pipeline_row)
+    for labels_on in ("host", "device"):
+        attempt(f"pipeline, labels on {labels_on}", "", lambda labels_on=labels_on: pipeline_row(labels_on))
     return ok
+
+
+def _shard_label_difference(host: Path, device: Path) -> str:
+    """The largest relative difference of the label columns of two shards of one sequence."""
+    import h5py
+
+    worst = 0.0
+    with h5py.File(host) as a, h5py.File(device) as b:
+        for name in ("depth", "depth_median"):
+            x, y = a[f"instances/{name}"][()], b[f"instances/{name}"][()]
+            if x.shape != y.shape:
+                return f"{name} has {y.shape} rows, host {x.shape}"
+            fine = np.isfinite(x) & np.isfinite(y)
+            if fine.any():
+                worst = max(worst, float(np.max(np.abs(x[fine] - y[fine]) / np.maximum(np.abs(x[fine]), 1e-30))))
+        same = all(np.array_equal(a[f"instances/{k}"][()], b[f"instances/{k}"][()]) for k in ("mask_pixels", "flags"))
+    return f"max rel {worst:.1e}, mask pixels/flags " + ("equal" if same else "DIFFER")
 
 
 def _median_seconds(run: Callable[[], Any], repeats: int) -> float:
