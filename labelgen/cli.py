@@ -433,6 +433,8 @@ def inspect(shard: Path) -> None:
             tag = "  [STAND-IN]" if t.get("stand_in") else ""
             opts = ",".join(f"{k}={v}" for k, v in t.get("options", {}).items())
             click.echo(f"  {role:<12} {t['name']}{':' + opts if opts else ''}{tag}")
+            if not str(t.get("class", "teachers.")).startswith("teachers."):  # a plugin's or a module path's
+                click.echo(f"               class {t['class']}")
             for path, digest in t.get("checkpoints", {}).items():
                 click.echo(f"               checkpoint {path}  sha256 {digest[:16]}...")
         click.echo(f"  depth kind   {a['depth_kind']}, normalisation [{a['depth_norm_low']:.4g}, {a['depth_norm_high']:.4g}]")

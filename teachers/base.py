@@ -489,9 +489,14 @@ class Teacher:
         return config
 
     def provenance(self) -> dict[str, Any]:
-        """JSON-able record of what produced the labels (stored in the shard)."""
+        """JSON-able record of what produced the labels (stored in the shard): the name, whether it
+        is a stand-in, the options, the class by module path (which plugin, if one) and the
+        checkpoints' SHA-256."""
         config = {k: (str(v) if isinstance(v, Path) else v) for k, v in self.config.items()}
-        record: dict[str, Any] = {"name": self.name, "stand_in": self.stand_in, "options": config}
+        cls = type(self)
+        record: dict[str, Any] = {
+            "name": self.name, "stand_in": self.stand_in, "options": config, "class": f"{cls.__module__}:{cls.__qualname__}",
+        }
         hashes = self.checkpoint_hashes()
         if hashes:
             record["checkpoints"] = hashes

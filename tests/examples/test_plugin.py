@@ -65,6 +65,8 @@ def test_the_example_plugin_installs_lists_and_labels(plugin_site, demo_root, tm
     assert valid.returncode == 0, valid.stdout
     inspected = _labelgen(["inspect", str(shard)], plugin_site, tmp_path)
     assert "vertical-ramp" in inspected.stdout and "centre-box" in inspected.stdout and "[STAND-IN]" in inspected.stdout
+    assert "class labelgen_example_plugin.depth:VerticalRampDepth" in inspected.stdout  # which code made the labels
+    assert "class labelgen_example_plugin.segment:CentreBoxSegmenter" in inspected.stdout
 
     # The same classes named by module path, without the installed plugin: the same configuration,
     # so the shard is up to date (a teacher is known by its name and options, not by where it came from).

@@ -148,7 +148,9 @@ def test_a_plugin_is_listed_with_its_origin_and_used_by_name(site):
     teacher = registry.build_depth("flat:value=7")
     prediction = teacher.predict(_window())
     assert prediction.kind is DepthKind.PSEUDO and float(prediction.depth.max()) == 7.0
-    assert teacher.provenance() == {"name": "flat", "stand_in": True, "options": {"value": 7.0}}
+    record = teacher.provenance()
+    assert record.pop("class") == f"{type(teacher).__module__}:Flat" and type(teacher).__module__ != "teachers.base"
+    assert record == {"name": "flat", "stand_in": True, "options": {"value": 7.0}}
     assert registry.build_segmenter("whole").name == "whole"
     with pytest.raises(ConfigError, match=r"teacher 'flat': option value=0 must be in \(0, 100\]"):
         registry.resolve(registry.DEPTH, "flat:value=0")

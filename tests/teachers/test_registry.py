@@ -73,7 +73,9 @@ def test_listing_teachers_imports_no_model_code():
 def test_stand_ins_are_marked_in_provenance():
     teacher = registry.build_depth("groundplane")
     assert teacher.provenance()["stand_in"] is True
-    assert registry.build_segmenter("box").provenance() == {"name": "box", "stand_in": True, "options": {}}
+    assert registry.build_segmenter("box").provenance() == {
+        "name": "box", "stand_in": True, "options": {}, "class": "teachers.segment.simple:BoxSegmenter",
+    }
 
 
 def _sequence_dir(root: Path, name: str, synthetic: bool | None = None) -> Path:
