@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import cv2
 import numpy as np
 
@@ -23,6 +25,10 @@ class GrabCutSegmenter(Segmenter):
     flagged 81 boxes, no cap 69; upscaling every crop to 320 px flagged 50 but blurred the
     synthetic demo's sharp edges (its MAE rose from 0.57 m to 0.83 m), so crops are only ever
     shrunk. Crowded real scenes stay hard for GrabCut: the fallback flag says where it gave up.
+
+    The boxes of the frames of one call (``segment_many``: a window's) are cut in ``threads``
+    threads (OpenCV releases the GIL; each box seeds its own thread's RNG, so the masks do not
+    depend on the number of threads or the order).
     """
 
     name = "grabcut"
@@ -33,6 +39,7 @@ class GrabCutSegmenter(Segmenter):
         "margin": Option(float, 0.25, "context around the box, as a fraction of its size", min=0.0),
         "max_side": Option(int, 400, "downscale each crop so its long side is at most this (pixels)", min=MIN_SIDE),
         "min_fraction": Option(float, 0.15, "below this fraction of the box the mask has collapsed", min=0.0, max=1.0),
+        "threads": Option(int, 2, "boxes cut side by side", min=1, affects_labels=False),
     }
 
     def _one(self, image: np.ndarray, region: tuple[int, int, int, int], box: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -68,10 +75,26 @@ class GrabCutSegmenter(Segmenter):
         return out, False
 
     def _segment(self, request: SegmentRequest) -> MaskSet:
-        masks, fallback = [], []
-        for i in range(len(request)):
-            own = request.box_region(i)  # GrabCut's rectangle is the box, whatever region is asked for
-            mask, fell_back = self._one(request.image, own, request.boxes[i])
-            masks.append(place(mask, own, request.region_of(i)))
-            fallback.append(fell_back)
-        return MaskSet(masks, np.array(fallback, dtype=bool))
+        return self._segment_many([request])[0]
+
+    def _segment_many(self, requests: list[SegmentRequest]) -> list[MaskSet]:
+        jobs = [(request, i) for request in requests for i in range(len(request))]
+        threads = min(int(self.config["threads"]), len(jobs))
+        if threads > 1:
+            # a pool per call: starting threads costs microseconds, and none outlives the call
+            with ThreadPoolExecutor(threads, thread_name_prefix="grabcut") as pool:
+                results = list(pool.map(lambda job: self._box(*job), jobs))
+        else:
+            results = [self._box(*job) for job in jobs]
+        out, start = [], 0
+        for request in requests:
+            done = results[start : start + len(request)]
+            start += len(request)
+            out.append(MaskSet([mask for mask, _ in done], np.array([fell for _, fell in done], dtype=bool)))
+        return out
+
+    def _box(self, request: SegmentRequest, i: int) -> tuple[np.ndarray, bool]:
+        """Box ``i``'s mask over its region, and whether it fell back to the ellipse."""
+        own = request.box_region(i)  # GrabCut's rectangle is the box, whatever region is asked for
+        mask, fell_back = self._one(request.image, own, request.boxes[i])
+        return place(mask, own, request.region_of(i)), fell_back

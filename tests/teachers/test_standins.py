@@ -187,6 +187,30 @@ def test_grabcut_does_not_depend_on_what_ran_before():
     np.testing.assert_array_equal(segmenter.segment(req).masks[0], first)
 
 
+def test_grabcut_masks_do_not_depend_on_the_threads(demo_root):
+    from labelgen.mot import Sequence
+
+    seq = Sequence.open(demo_root / "train" / "DEMO-01")
+    requests = []
+    for index in range(3):
+        frame = seq.frame_at(index)
+        boxes = frame.boxes
+        requests.append(SegmentRequest(
+            frame.load_image(), boxes.xywh, boxes.regions(*seq.size), boxes.track_id, frame.image_path, seq.path,
+        ))
+    assert sum(len(r) for r in requests) >= 6
+    one = registry.build_segmenter("grabcut:threads=1").segment_many(requests)
+    for spec in ("grabcut:threads=2", "grabcut:threads=5"):
+        many = registry.build_segmenter(spec).segment_many(requests)
+        for a, b in zip(one, many):
+            np.testing.assert_array_equal(a.fallback, b.fallback)
+            for x, y in zip(a.masks, b.masks):
+                np.testing.assert_array_equal(x, y)
+    single = registry.build_segmenter("grabcut").segment(requests[1])
+    for x, y in zip(single.masks, one[1].masks):
+        np.testing.assert_array_equal(x, y)
+
+
 def test_grabcut_thin_boxes_fall_back_instead_of_crashing():
     image = np.random.default_rng(1).integers(0, 255, (1200, 400, 3)).astype(np.uint8)
     req = request(image, [[100, 10, 3, 1000], [10, 10, 380, 4]])  # crops that a 16 px cap shrinks to nothing
