@@ -29,7 +29,10 @@ there (:mod:`labelgen.labels_torch`); what comes back to the host is the labels,
 normalisation sample, the feature maps and, with ``save_depth``, the depth (pinned,
 non-blocking: :mod:`teachers.transfer`). A teacher that cannot keep its outputs on the device
 returns host arrays, which are uploaded. The same code runs on CPU tensors (``"cpu"``), which
-is what the tests compare with the host path (labels equal to float rounding, 1e-5).
+is what the tests compare with the host path (labels equal to float rounding, 1e-5). On the
+first frame with boxes of every sequence the device labels are checked against numpy's on the
+same depth and masks (copied back once): a device whose kernels disagree stops the run with a
+ConfigError instead of writing labels that are silently wrong.
 
 Overlapped (the default), decode, teacher, stitch, segment and label each run in a thread of
 their own, joined by bounded queues (:data:`DECODED_QUEUE` windows between decode and teacher,
@@ -62,6 +65,7 @@ from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 
+from labelgen.errors import ConfigError
 from labelgen.labels import (
     FLAG_EMPTY_MASK, FLAG_SEGMENTER_FALLBACK, InstanceLabels, NormSampler, compute_labels, norm_sample, resize_depth_regions,
     resize_depth_to_image,
@@ -313,6 +317,7 @@ class _Stages:
         self.kind = job.depth_teacher.kind
         self.on_device = job.label_device is not None
         self.keep = {"keep_on_device": True} if self.on_device else {}  # what the teacher calls add
+        self.verified = False  # the device labels were checked against numpy's (first frame with boxes)
         self.totals = Totals()
 
     # decode: Window -> _Decoded
@@ -423,6 +428,8 @@ class _Stages:
             full, self.kind, segmented.regions, segmented.masks, segmented.frame.boxes.clipped, job.keep_overlaps,
             device=device,
         )
+        if not self.verified and len(segmented.regions):
+            self._verify_on_host(full, segmented, labels)
         sample = norm_sample_torch(depth, self.kind)
         stored = {f"feature:{name}": final.features[name] for name in job.features}
         if job.save_depth:
@@ -432,6 +439,23 @@ class _Stages:
         return _Labelled(
             segmented, labels, sample, host.get("depth"), {name: host[f"feature:{name}"] for name in job.features},
         )
+
+    def _verify_on_host(self, full: Any, segmented: _Segmented, labels: InstanceLabels) -> None:
+        """A ConfigError unless ``labels`` equal numpy's on the same depth and masks (to 1e-5)."""
+        from labelgen.labels_torch import labels_disagreement
+
+        masks = MaskSet([_host_copy(m) for m in segmented.masks.masks], segmented.masks.fallback)
+        want = compute_labels(
+            _host_copy(full), self.kind, segmented.regions, masks, segmented.frame.boxes.clipped, self.job.keep_overlaps,
+        )
+        problem = labels_disagreement(labels, want)
+        if problem is not None:
+            raise ConfigError(
+                f"labels computed on {self.job.label_device} differ from numpy's on the same depth and masks "
+                f"(sequence {self.job.seq.name}, frame {segmented.frame.frame}): {problem}; "
+                "rerun with --labels-on host, and please report this device"
+            )
+        self.verified = True
 
     # write: _Labelled -> the shard (in the calling thread)
     def write(self, labelled: _Labelled) -> None:

@@ -51,7 +51,7 @@ from teachers.base import DepthKind, MaskSet
 if TYPE_CHECKING:
     import torch
 
-__all__ = ["PaddedMasks", "compute_labels_torch", "norm_sample_torch", "resize_depth_torch"]
+__all__ = ["PaddedMasks", "compute_labels_torch", "labels_disagreement", "norm_sample_torch", "resize_depth_torch"]
 
 _PROBS = np.linspace(0.0, 1.0, QUANTILES)  # the numpy path's probabilities, bit for bit
 
@@ -302,6 +302,25 @@ def compute_labels_torch(
         np.ascontiguousarray(host[:, 3:], dtype=np.float32),
         flags,
     )
+
+
+def labels_disagreement(got: InstanceLabels, want: InstanceLabels, rtol: float = 1e-5) -> str | None:
+    """Where ``got`` (this module's) and ``want`` (:func:`labelgen.labels.compute_labels` on the
+    same inputs) differ beyond float rounding, in words; None when they agree: labels, medians
+    and quantiles within ``rtol`` (NaN where the other is NaN), mask pixels and flags equal."""
+    if got.depth.shape != want.depth.shape:
+        return f"{got.depth.shape[0]} instances, host {want.depth.shape[0]}"
+    for name in ("mask_pixels", "flags"):
+        a, b = getattr(got, name), getattr(want, name)
+        if not np.array_equal(a, b):
+            i = int(np.flatnonzero(a != b)[0])
+            return f"{name} of instance {i}: {a[i]} (host {b[i]})"
+    for name in ("depth", "depth_median", "quantiles"):
+        a, b = getattr(got, name), getattr(want, name)
+        if not np.allclose(a, b, rtol=rtol, atol=0, equal_nan=True):
+            worst = np.nanmax(np.abs(a.astype(np.float64) - b) / np.maximum(np.abs(b), 1e-30))
+            return f"{name}: up to {worst:.1e} relative (allowed {rtol:g})"
+    return None
 
 
 # --- the other per-frame steps of the label job, on the device ---

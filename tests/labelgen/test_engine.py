@@ -216,6 +216,36 @@ def test_labels_on_the_device_equal_the_host_labels_with_host_teachers(demo_seq,
     assert_same_labels(paths["host"], paths["device"])
 
 
+def test_device_labels_that_disagree_with_numpy_stop_the_run(demo_seq, tmp_path, monkeypatch):
+    pytest.importorskip("torch")
+    from dataclasses import replace
+
+    import labelgen.labels_torch as labels_torch
+    from labelgen.errors import ConfigError
+
+    real = labels_torch.compute_labels_torch
+    calls = []
+
+    def off_by_a_bit(*args, **kwargs):  # as a device with a broken kernel would compute
+        labels = real(*args, **kwargs)
+        calls.append(1)
+        return replace(labels, depth=(labels.depth * np.float32(1.001)).astype(np.float32))
+
+    monkeypatch.setattr(labels_torch, "compute_labels_torch", off_by_a_bit)
+    config = RunConfig(depth="file", segmenter="box", window=4, stride=2)
+    out = tmp_path / "out.h5"
+    with pytest.raises(ConfigError, match=r"labels computed on cpu differ from numpy's on the same depth and masks "
+                                          r"\(sequence DEMO-01, frame 1\): depth: up to 1\.0e-03 relative "
+                                          r"\(allowed 1e-05\); rerun with --labels-on host"):
+        label_sequence(demo_seq, registry.build_depth("file"), registry.build_segmenter("box"), config, out,
+                       labels_on="device")
+    assert calls == [1] and not out.exists()  # checked on the first frame, nothing written
+    monkeypatch.setattr(labels_torch, "compute_labels_torch", lambda *a, **k: calls.append(1) or real(*a, **k))
+    label_sequence(demo_seq, registry.build_depth("file"), registry.build_segmenter("box"), config, out,
+                   labels_on="device")
+    assert out.exists() and len(calls) == 1 + demo_seq.num_frames
+
+
 def test_where_labels_are_computed():
     from labelgen.errors import ConfigError
     from labelgen.pipeline import label_device

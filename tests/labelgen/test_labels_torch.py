@@ -174,3 +174,24 @@ def test_quantile_rows_have_the_label_pixels() -> None:
     regions = np.array([[0, 0, 10, 10]], np.int32)
     got = compute_labels_torch(depth, DepthKind.PSEUDO, regions, MaskSet.empty_flags([depth < 33]), np.zeros(1, bool))
     np.testing.assert_allclose(got.quantiles[0], np.quantile(np.arange(33), np.linspace(0, 1, QUANTILES)), rtol=1e-6)
+
+
+def test_labels_disagreement_names_what_differs() -> None:
+    from dataclasses import replace
+
+    from labelgen.labels_torch import labels_disagreement
+
+    depth = np.arange(100, dtype=np.float32).reshape(10, 10)
+    regions = np.array([[0, 0, 10, 10], [0, 0, 4, 4]], np.int32)
+    masks = MaskSet.empty_flags([depth < 33, np.zeros((4, 4), bool)])  # the second mask is empty: NaN-free, flagged
+    want = compute_labels(depth, DepthKind.PSEUDO, regions, masks, np.zeros(2, bool))
+    assert labels_disagreement(compute_labels_torch(depth, DepthKind.PSEUDO, regions, masks, np.zeros(2, bool)), want) is None
+    nan = replace(want, depth=np.array([np.nan, want.depth[1]], np.float32))
+    assert labels_disagreement(nan, nan) is None  # NaN where the other is NaN agrees
+    assert labels_disagreement(nan, want).startswith("depth: up to")
+    close = replace(want, quantiles=want.quantiles * np.float32(1 + 1e-7))
+    assert labels_disagreement(close, want) is None
+    flags = replace(want, flags=want.flags ^ np.uint8(4))
+    assert labels_disagreement(flags, want) == f"flags of instance 0: {flags.flags[0]} (host {want.flags[0]})"
+    fewer = compute_labels(depth, DepthKind.PSEUDO, regions[:1], MaskSet.empty_flags(masks.masks[:1]), np.zeros(1, bool))
+    assert labels_disagreement(fewer, want) == "1 instances, host 2"
