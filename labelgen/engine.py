@@ -316,7 +316,7 @@ class _Stages:
         self.width, self.height = job.seq.size
         self.kind = job.depth_teacher.kind
         self.on_device = job.label_device is not None
-        self.keep = {"keep_on_device": True} if self.on_device else {}  # what the teacher calls add
+        self.keep = {"keep_on_device": True} if self.on_device else {}  # added to the teachers' calls
         self.verified = False  # the device labels were checked against numpy's (first frame with boxes)
         self.totals = Totals()
 
