@@ -31,7 +31,7 @@ def test_exact_depth_and_exact_masks_reproduce_the_truth(demo_root, tmp_path):
         assert shard.depth_kind.value == "metric"
         assert shard.attrs["teachers"]["depth"] == {
             "name": "file", "stand_in": True, "options": {"dir": "depth", "scale": None, "kind": "metric", "threads": 2},
-            "scale_applied": {"uint16": 0.001},
+            "scale_applied": {"uint16": 0.001}, "class": "teachers.depth.file:FileDepth",
         }
 
 

@@ -101,7 +101,9 @@ def test_direct_construction_applies_the_defaults():
     images = np.zeros((1, 10, 8, 3), np.uint8)
     depth = teacher.predict(WindowInput(images, [Path("img1/000001.jpg")], [1], Path("."))).depth
     assert depth.shape == (1, 10, 8) and depth.max() == 80.0
-    assert GrabCutSegmenter().config == {"iterations": 3, "margin": 0.25, "max_side": 400, "min_fraction": 0.15}
+    assert GrabCutSegmenter().config == {
+        "iterations": 3, "margin": 0.25, "max_side": 400, "min_fraction": 0.15, "threads": 2,
+    }
     assert OccluderSegmenter(tolerance=0.3).config == {"tolerance": 0.3, "core": 0.5}
     assert FileDepth().config == {"dir": "depth", "scale": None, "kind": "metric", "threads": 2}
 
@@ -116,7 +118,7 @@ def test_direct_construction_and_the_registry_agree():
 
 def test_values_are_typed_whichever_way_they_come():
     teacher = GrabCutSegmenter(iterations="5", margin=1, max_side=np.int64(64), min_fraction=np.float32(0.5))
-    assert teacher.config == {"iterations": 5, "margin": 1.0, "max_side": 64, "min_fraction": 0.5}
+    assert teacher.config == {"iterations": 5, "margin": 1.0, "max_side": 64, "min_fraction": 0.5, "threads": 2}
     assert type(teacher.config["margin"]) is float and type(teacher.config["max_side"]) is int
     assert GrabCutSegmenter(iterations=4.0).config["iterations"] == 4  # a whole float is a whole number
     assert registry.build_segmenter("grabcut:iterations=5,margin=1").config == teacher.config | {
@@ -127,7 +129,9 @@ def test_values_are_typed_whichever_way_they_come():
 def test_unknown_options_are_refused_by_direct_construction_too():
     with pytest.raises(ConfigError) as info:
         GrabCutSegmenter(iters=3)
-    assert str(info.value) == "teacher 'grabcut': unknown option(s) iters; known: iterations, margin, max_side, min_fraction"
+    assert str(info.value) == (
+        "teacher 'grabcut': unknown option(s) iters; known: iterations, margin, max_side, min_fraction, threads"
+    )
     with pytest.raises(ConfigError, match=r"teacher 'box': unknown option\(s\) colour; known: none"):
         registry.build_segmenter("box:colour=red")
 
