@@ -7,7 +7,9 @@ directory or from a hub id already in the local Hugging Face cache: loading is o
 Preprocessing follows the official Depth Anything V2 ``infer_image``: RGB scaled to [0, 1],
 resized keeping the aspect ratio so that both sides are at least ``input_size`` and multiples
 of 14 (cv2 bicubic), ImageNet mean/std. The predicted disparity is resized back to the frame
-size with bilinear ``align_corners=True`` interpolation.
+size with bilinear ``align_corners=True`` interpolation. ``preprocess=device`` (the default on
+CUDA) uploads the uint8 frames and does those steps there with the cv2-matched bicubic of
+:func:`teachers.imaging.normalised_input_torch` (equal to the cv2 path within 2.2e-6).
 
 ``input_size`` not given: the short side of the ``size`` in the model folder's
 ``preprocessor_config.json`` (518 for the published checkpoints: ``{"height": 518, "width":
@@ -31,7 +33,7 @@ import numpy as np
 from teachers.errors import ConfigError
 from teachers.base import DepthKind, DepthPrediction, DepthTeacher, FeatureMap, Option, WindowInput
 from teachers.hf import load_pretrained, resolve_model_dir
-from teachers.imaging import PATCH, network_size, normalised_input
+from teachers.imaging import PATCH, network_size, normalised_input, normalised_input_torch
 
 
 DEFAULT_INPUT_SIZE = 518  # the official input size, used when the model folder names none
@@ -86,6 +88,13 @@ class DepthAnythingV2Teacher(DepthTeacher):
             f"default: the preprocessor config's size, else {DEFAULT_INPUT_SIZE}", min=PATCH,
         ),
         "batch": Option(int, 8, "frames per forward pass", min=1, affects_labels=False),
+        "preprocess": Option(
+            str,
+            "auto",
+            "where frames are resized and normalised: cpu (cv2, the official steps), device (uint8 frames "
+            "uploaded, torch on the device; equal to cpu within 2.2e-6), auto (device on CUDA, cpu otherwise)",
+            choices=("auto", "cpu", "device"),
+        ),
     }
     # Network-input pixels per cell of each fusion output (patch 14; reassemble x4, x2, x1, x0.5).
     feature_strides: ClassVar[Mapping[str, float]] = {
@@ -107,6 +116,19 @@ class DepthAnythingV2Teacher(DepthTeacher):
         self.input_size = int(self.config["input_size"])
         self.model = load_pretrained(AutoModelForDepthEstimation, self.model_dir, self.name)
         self.model.to(device).eval()
+        choice = self.config["preprocess"]
+        self.preprocess_on_device = choice == "device" or (choice == "auto" and str(device).startswith("cuda"))
+
+    def _network_input(self, images: np.ndarray) -> Any:
+        """(T, H, W, 3) uint8 -> the (T, 3, h, w) float32 network input, on the teacher's device."""
+        import torch
+
+        size = network_size(images.shape[1], images.shape[2], self.input_size)
+        if self.preprocess_on_device:
+            from teachers.transfer import to_device
+
+            return normalised_input_torch(to_device(images, self.device), size)
+        return torch.from_numpy(normalised_input(images, size)).to(self.device)
 
     def _predict(self, window: WindowInput, features: tuple[str, ...]) -> DepthPrediction:
         from teachers.transfer import to_host
@@ -141,9 +163,9 @@ class DepthAnythingV2Teacher(DepthTeacher):
         on_cuda = torch.device(self.device).type == "cuda"
         try:
             for start in range(0, len(window.images), self.batch):
-                pixels = torch.from_numpy(preprocess(window.images[start : start + self.batch], self.input_size))
+                pixels = self._network_input(window.images[start : start + self.batch])
                 with torch.inference_mode(), torch.autocast("cuda", dtype=torch.float16, enabled=on_cuda):
-                    disparity = self.model(pixel_values=pixels.to(self.device)).predicted_depth
+                    disparity = self.model(pixel_values=pixels).predicted_depth
                     disparity = torch.nn.functional.interpolate(
                         disparity.float()[:, None], (height, width), mode="bilinear", align_corners=True
                     )[:, 0]

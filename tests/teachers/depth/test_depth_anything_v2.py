@@ -144,6 +144,20 @@ def test_keep_on_device_returns_the_same_maps_as_tensors(teacher: DepthAnythingV
         np.testing.assert_array_equal(kept.features[name].data.numpy(), host.features[name].data)
 
 
+def test_device_preprocessing_matches_the_cv2_steps(model_dir: Path, teacher: DepthAnythingV2Teacher) -> None:
+    assert not teacher.preprocess_on_device  # auto on a CPU: cv2, the official steps
+    on_device = DepthAnythingV2Teacher(model=str(model_dir), input_size=INPUT, preprocess="device")
+    assert on_device.preprocess_on_device
+    images = frames(t=2, seed=7)
+    cpu_input = teacher._network_input(images).numpy()
+    device_input = on_device._network_input(images).numpy()
+    assert cpu_input.shape == device_input.shape and np.abs(cpu_input - device_input).max() <= 2.2e-6
+    want, got = teacher.predict(window(images)), on_device.predict(window(images))
+    np.testing.assert_allclose(got.depth, want.depth, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ConfigError, match="option preprocess='gpu' must be one of auto, cpu, device"):
+        DepthAnythingV2Teacher(model=str(model_dir), preprocess="gpu")
+
+
 def test_unknown_feature_is_a_config_error(teacher: DepthAnythingV2Teacher) -> None:
     with pytest.raises(ConfigError, match="offers no feature neck_9; it offers: neck_1, neck_2, neck_3, neck_4"):
         teacher.predict(window(frames(t=1)), features=["neck_9"])
