@@ -13,9 +13,26 @@ from typing import Any
 import cv2
 import numpy as np
 
+from teachers.base import Option
+
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406])
 IMAGENET_STD = np.array([0.229, 0.224, 0.225])
 PATCH = 14  # DINOv2 patch size, in pixels: the one patch-size constant of the ViT teachers (VDA, DAv2)
+
+
+#: The ``preprocess`` option of the teachers that can prepare their input either way.
+PREPROCESS_OPTION = Option(
+    str,
+    "auto",
+    "where frames are resized and normalised: cpu (cv2, the official steps), device (uint8 frames "
+    "uploaded, torch on the device; equal to cpu within 2.2e-6), auto (device on CUDA, cpu otherwise)",
+    choices=("auto", "cpu", "device"),
+)
+
+
+def preprocess_on_device(choice: str, device: Any) -> bool:
+    """Whether ``preprocess=choice`` prepares the frames on ``device`` (``auto``: on CUDA only)."""
+    return choice == "device" or (choice == "auto" and str(device).startswith("cuda"))
 
 
 def multiple_of(value: float, multiple: int, minimum: int) -> int:

@@ -33,7 +33,9 @@ import numpy as np
 from teachers.errors import ConfigError
 from teachers.base import DepthKind, DepthPrediction, DepthTeacher, FeatureMap, Option, WindowInput
 from teachers.hf import load_pretrained, resolve_model_dir
-from teachers.imaging import PATCH, network_size, normalised_input, normalised_input_torch
+from teachers.imaging import (
+    PATCH, PREPROCESS_OPTION, network_size, normalised_input, normalised_input_torch, preprocess_on_device,
+)
 
 
 DEFAULT_INPUT_SIZE = 518  # the official input size, used when the model folder names none
@@ -88,13 +90,7 @@ class DepthAnythingV2Teacher(DepthTeacher):
             f"default: the preprocessor config's size, else {DEFAULT_INPUT_SIZE}", min=PATCH,
         ),
         "batch": Option(int, 8, "frames per forward pass", min=1, affects_labels=False),
-        "preprocess": Option(
-            str,
-            "auto",
-            "where frames are resized and normalised: cpu (cv2, the official steps), device (uint8 frames "
-            "uploaded, torch on the device; equal to cpu within 2.2e-6), auto (device on CUDA, cpu otherwise)",
-            choices=("auto", "cpu", "device"),
-        ),
+        "preprocess": PREPROCESS_OPTION,
     }
     # Network-input pixels per cell of each fusion output (patch 14; reassemble x4, x2, x1, x0.5).
     feature_strides: ClassVar[Mapping[str, float]] = {
@@ -116,8 +112,7 @@ class DepthAnythingV2Teacher(DepthTeacher):
         self.input_size = int(self.config["input_size"])
         self.model = load_pretrained(AutoModelForDepthEstimation, self.model_dir, self.name)
         self.model.to(device).eval()
-        choice = self.config["preprocess"]
-        self.preprocess_on_device = choice == "device" or (choice == "auto" and str(device).startswith("cuda"))
+        self.preprocess_on_device = preprocess_on_device(self.config["preprocess"], device)
 
     def _network_input(self, images: np.ndarray) -> Any:
         """(T, H, W, 3) uint8 -> the (T, 3, h, w) float32 network input, on the teacher's device."""

@@ -51,6 +51,7 @@ from teachers.base import (
     TrainerClip,
     WindowInput,
 )
+from teachers.imaging import PREPROCESS_OPTION, preprocess_on_device
 
 if TYPE_CHECKING:
     import torch
@@ -81,13 +82,7 @@ class VideoDepthAnythingTeacher(DepthTeacher):
             "engine: independent windows, aligned by the engine; official: the official long-video algorithm",
             choices=("engine", "official"),
         ),
-        "preprocess": Option(
-            str,
-            "auto",
-            "where frames are resized and normalised: cpu (cv2, the official steps), device (uint8 frames "
-            "uploaded, torch on the device; equal to cpu within 2.2e-6), auto (device on CUDA, cpu otherwise)",
-            choices=("auto", "cpu", "device"),
-        ),
+        "preprocess": PREPROCESS_OPTION,
     }
     max_window = 32
     feature_strides: ClassVar[Mapping[str, float]] = {
@@ -119,8 +114,7 @@ class VideoDepthAnythingTeacher(DepthTeacher):
         from teachers.depth.vda.long_video import LongVideoAligner
 
         self._torch_device = torch.device(device)
-        choice = config["preprocess"]
-        self.preprocess_on_device = choice == "device" or (choice == "auto" and self._torch_device.type == "cuda")
+        self.preprocess_on_device = preprocess_on_device(config["preprocess"], self._torch_device)
         self._input_size = int(config["input_size"])
         self._official = config["mode"] == "official"
         self._aligner = LongVideoAligner(metric=bool(config["metric"]))
