@@ -424,6 +424,7 @@ def inspect(shard: Path) -> None:
             click.echo(
                 f"  frames       {s.num_frames}, window {a.get('window')} stride {a.get('stride')}, "
                 f"{len(a.get('window_scale', []))} windows (profile {s.profile})"
+                + (f", labels computed on {a['label_device']}" if "label_device" in a else "")
             )
         for role in ("depth", "segmenter"):
             t = a.get("teachers", {}).get(role)

@@ -418,6 +418,7 @@ def label_sequence(
                     "stride": stride,
                     "window_scale": np.asarray(job.stitcher.scales, np.float64),
                     "window_shift": np.asarray(job.stitcher.shifts, np.float64),
+                    "label_device": job.label_device or "host",
                 },
                 depth_teacher.kind,
                 totals.norm.constants(),

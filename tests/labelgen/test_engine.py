@@ -214,6 +214,9 @@ def test_labels_on_the_device_equal_the_host_labels_with_host_teachers(demo_seq,
             overlap=overlap, labels_on=labels_on,
         )
     assert_same_labels(paths["host"], paths["device"])
+    for labels_on, recorded in (("host", "host"), ("device", "cpu")):  # the device of a CPU teacher
+        with h5py.File(paths[labels_on]) as f:
+            assert f.attrs["label_device"] == recorded
 
 
 def test_device_labels_that_disagree_with_numpy_stop_the_run(demo_seq, tmp_path, monkeypatch):
