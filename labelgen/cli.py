@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -21,7 +22,8 @@ log = logging.getLogger("labelgen")
 EXIT_FAILED = 1  # run: a sequence failed; validate: a shard is invalid
 EXIT_USAGE = 2  # a bad option or command line, a configuration or data error, an unreadable file
 EXIT_STORAGE = 3  # output storage failed: disk full, quota exceeded, file size limit
-# 128 + signal when stopped by SIGINT (130), SIGTERM (143) or SIGHUP (129).
+# 128 + signal when stopped by SIGINT (130), SIGTERM (143) or SIGHUP (129); 141 (SIGPIPE) when the
+# reader of the output goes away.
 
 _EXIT_CODES_EPILOG = """\b
 Exit codes:
@@ -34,6 +36,7 @@ Exit codes:
   129  stopped by SIGHUP, 130 by SIGINT (Ctrl-C), 143 by SIGTERM: the shard being written
        is discarded (nothing half-written is left under a shard's name), finished shards
        are kept, and a rerun goes on from them
+  141  the reader of the output went away (`labelgen inspect X | head`)
 """
 
 
@@ -58,6 +61,12 @@ class _Group(click.Group):
                     err=True, fg="yellow",
                 )
                 ctx.exit(128 + signum)
+            except BrokenPipeError:
+                # the reader of our output went away (`labelgen inspect X | head`): stop quietly with
+                # 128 + SIGPIPE, as git does; stdout goes to /dev/null so the exit flush cannot fail
+                devnull = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(devnull, sys.stdout.fileno())
+                ctx.exit(128 + signal.SIGPIPE)
             except OSError as exc:
                 if isinstance(exc, StorageError) or storage_errno(exc) is not None:
                     stopped = "run stopped, as every later shard would fail the same way; " if ctx.invoked_subcommand == "run" else ""

@@ -120,3 +120,17 @@ def test_validate_names_a_file_it_cannot_open_once(runner, tmp_path):
     assert res.exit_code == 1
     assert res.output.splitlines()[0] == f"INVALID {bad}"
     assert res.output.count(str(bad)) == 1 and "  - cannot open as HDF5: " in res.output
+
+
+def test_a_reader_that_goes_away_stops_the_output_quietly():
+    """``labelgen teachers | head -1``: the pipe's reader closes early; no error line, no traceback."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "labelgen.cli", "teachers"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    proc.stdout.close()  # before labelgen writes: its first write meets a pipe nobody reads
+    stderr = proc.stderr.read()
+    assert proc.wait(timeout=60) == 141, stderr  # 128 + SIGPIPE, as git
+    assert "error" not in stderr and "Traceback" not in stderr and "Exception ignored" not in stderr, stderr
