@@ -82,6 +82,11 @@ class _Group(click.Group):
                 ctx.exit(EXIT_USAGE)
 
 
+def _count(n: int, noun: str) -> str:
+    """``1 window``, ``3 windows``."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def _setup_logging(verbose: int, quiet: bool) -> None:
     level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO)
     logging.basicConfig(level=level, format="%(levelname)s %(message)s", stream=sys.stderr, force=True)
@@ -432,7 +437,7 @@ def inspect(shard: Path) -> None:
         else:
             click.echo(
                 f"  frames       {s.num_frames}, window {a.get('window')} stride {a.get('stride')}, "
-                f"{len(a.get('window_scale', []))} windows (profile {s.profile})"
+                f"{_count(len(a.get('window_scale', [])), 'window')} (profile {s.profile})"
                 + (f", labels computed on {a['label_device']}" if "label_device" in a else "")
             )
         for role in ("depth", "segmenter"):
