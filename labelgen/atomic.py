@@ -17,6 +17,7 @@ import re
 import signal
 import sys
 import threading
+import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterable, Iterator
@@ -133,6 +134,7 @@ def atomic_write(path: str | Path) -> Iterator[Path]:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = partial_path(path)
+    track_partial(partial)
     try:
         yield partial
         fsync_file(partial)
@@ -144,6 +146,45 @@ def atomic_write(path: str | Path) -> Iterator[Path]:
                 partial.unlink(missing_ok=True)
             except OSError as exc:
                 log.warning("cannot remove the temp file %s: %s", partial, exc)
+            untrack_partial(partial)
+
+
+# -- this process's temp files -----------------------------------------------------------------
+
+#: The temp files this process is writing. A stop signal can arrive where no context manager
+#: has taken charge of one yet (inside a writer's constructor, or between it and ``__enter__``):
+#: :func:`remove_own_partials` deletes what is left of them on the way out.
+_own_partials: set[Path] = set()
+_own_lock = threading.Lock()
+
+
+def track_partial(path: Path) -> None:
+    """Note that this process is about to create the temp file ``path``."""
+    with _own_lock:
+        _own_partials.add(Path(path))
+
+
+def untrack_partial(path: Path) -> None:
+    """``path`` was renamed into place or deleted."""
+    with _own_lock:
+        _own_partials.discard(Path(path))
+
+
+def remove_own_partials() -> list[Path]:
+    """Delete every temp file of this process still on disk (an interrupted run on its way out);
+    returns those removed."""
+    with _own_lock:
+        paths = sorted(_own_partials)
+        _own_partials.clear()
+    removed = []
+    for path in paths:
+        try:
+            if path.exists():
+                path.unlink()
+                removed.append(path)
+        except OSError as exc:
+            log.warning("cannot remove the temp file %s: %s", path, exc)
+    return removed
 
 
 # -- temp files of dead runs -------------------------------------------------------------------
@@ -261,13 +302,56 @@ _deferring = 0
 _pending: int | None = None
 
 
+_in_unraisable_hook = False  # _on_unraisable is running (a signal then waits for its redelivery)
+_raised = 0  # Interrupted exceptions the handler has raised
+
+
 def _on_signal(signum: int, frame) -> None:
-    global _pending
+    global _pending, _raised
     if _deferring:
         if _pending is None:
             _pending = signum
         return
+    if _in_unraisable_hook:  # an exception raised here would be ignored too: the hook delivers it again
+        return
+    _raised += 1
     raise Interrupted(signum)
+
+
+def _on_unraisable(unraisable: "sys.UnraisableHookArgs") -> None:
+    """Python runs a signal handler wherever the main thread is, and that may be a weakref callback
+    or a ``__del__`` (an object freed mid-run), where an exception cannot propagate: Python
+    reports it as "Exception ignored" and goes on, and the stop signal would be lost. Deliver it
+    again instead, a moment later, from a helper thread (:func:`_deliver_again`)."""
+    global _in_unraisable_hook
+    exc = unraisable.exc_value
+    if not isinstance(exc, Interrupted):
+        _previous_unraisablehook(unraisable)
+        return
+    _in_unraisable_hook = True
+    try:
+        thread = threading.Thread(
+            target=_deliver_again, args=(exc.signum, _raised), name="labelgen-signal", daemon=True,
+        )
+        thread.start()
+    finally:
+        _in_unraisable_hook = False
+
+
+def _deliver_again(signum: int, raised_before: int, attempts: int = 50) -> None:
+    """Run the main thread's handler for ``signum`` again (``_thread.interrupt_main``: as if the
+    signal came; nothing if the handler is no longer Python's) until it has raised once more:
+    each try may land where Python ignores exceptions again (then the hook starts another)."""
+    import _thread
+
+    for attempt in range(attempts):
+        time.sleep(0.001 * (attempt + 1))
+        if _raised > raised_before:
+            return
+        _thread.interrupt_main(signum)
+
+
+_previous_unraisablehook = sys.unraisablehook
 
 
 @contextmanager
@@ -294,18 +378,28 @@ def signals_deferred() -> Iterator[None]:
 def stop_signals_interrupt(signums: Iterable[int] = STOP_SIGNALS) -> Iterator[None]:
     """While active, SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` (a KeyboardInterrupt)
     in the main thread. A signal that was ignored when the process started (``nohup``, a
-    background job) stays ignored. Outside the main thread it does nothing."""
+    background job) stays ignored. One whose exception Python had to ignore (it came while a
+    destructor or weakref callback ran) is delivered again (:func:`_on_unraisable`). Outside the
+    main thread it does nothing."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    global _previous_unraisablehook
     previous = {}
     for signum in signums:
         current = signal.getsignal(signum)
         if current == signal.SIG_IGN or current is None:
             continue
         previous[signum] = signal.signal(signum, _on_signal)
+    hook, _previous_unraisablehook = sys.unraisablehook, sys.unraisablehook
+    sys.unraisablehook = _on_unraisable
     try:
         yield
+    except KeyboardInterrupt:
+        with signals_deferred():
+            remove_own_partials()
+        raise
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+        sys.unraisablehook = hook

@@ -49,13 +49,14 @@ class _Group(click.Group):
     def invoke(self, ctx: click.Context):
         import signal
 
-        from labelgen.atomic import StorageError, signal_name, stop_signals_interrupt, storage_errno
+        from labelgen.atomic import StorageError, remove_own_partials, signal_name, stop_signals_interrupt, storage_errno
 
         with stop_signals_interrupt():
             try:
                 return super().invoke(ctx)
             except KeyboardInterrupt as exc:
                 signum = int(getattr(exc, "signum", signal.SIGINT))
+                remove_own_partials()  # a temp file no writer had taken charge of yet (the signal came in its constructor)
                 click.secho(
                     f"interrupted by {signal_name(signum)}: stopped; temp files removed, nothing half-written is left",
                     err=True, fg="yellow",

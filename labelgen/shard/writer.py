@@ -27,7 +27,10 @@ from typing import Any, Callable, ContextManager, Iterator
 import h5py
 import numpy as np
 
-from labelgen.atomic import StorageError, fsync_dir, fsync_file, partial_path, signals_deferred, storage_errno, storage_message
+from labelgen.atomic import (
+    StorageError, fsync_dir, fsync_file, partial_path, signals_deferred, storage_errno, storage_message, track_partial,
+    untrack_partial,
+)
 from labelgen.errors import ShardError
 from labelgen.labels import HIST_BINS, QUANTILES, InstanceLabels, histograms
 from labelgen.mot.boxes import Boxes
@@ -292,6 +295,7 @@ class ShardWriter:
         self._feature_dtype = feature_dtype
         self._file: h5py.File | None = None
         self._inode: tuple[int, int] | None = None
+        track_partial(self.partial_path)  # removed on the way out of a stop signal, wherever it lands
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             # No raw-data chunk cache: see the module docstring (a failed deferred write crashes).
@@ -308,6 +312,10 @@ class ShardWriter:
             if code is not None:
                 raise StorageError(code, self.path, storage_message(code, self.path, "cannot create the shard")) from None
             raise ShardError(f"{self.partial_path}: cannot create the shard file: {exc}") from None
+        except BaseException:  # e.g. a stop signal while HDF5 creates the file
+            self._close_quietly()
+            self._unlink_partial()
+            raise
         self._cols = _Columns()
         self._frame_numbers: list[int] = []
         self._images: list[str] = []
@@ -397,6 +405,8 @@ class ShardWriter:
             self.partial_path.unlink(missing_ok=True)
         except OSError as exc:
             log.warning("cannot remove the temp file %s: %s", self.partial_path, exc)
+        else:
+            untrack_partial(self.partial_path)
 
     @contextlib.contextmanager
     def _guard(self) -> Iterator[None]:
@@ -525,5 +535,6 @@ class ShardWriter:
             self._file.close()
             fsync_file(self.partial_path)  # the data is on disk before the name says it is complete
             os.replace(self.partial_path, self.path)
+            untrack_partial(self.partial_path)
         fsync_dir(self.path.parent)
         return self.path

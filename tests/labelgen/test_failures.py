@@ -17,6 +17,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
@@ -51,7 +52,7 @@ def big_shard_root(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def two_sequence_root(tmp_path_factory) -> Path:
-    """Two sequences labelled with GrabCut: a run lasts a few seconds, long enough to kill."""
+    """Two sequences labelled with GrabCut: a run writes shards for most of a second, long enough to kill."""
     from labelgen.synthetic import make_demo_sequence
 
     root = tmp_path_factory.mktemp("kills")
@@ -259,6 +260,63 @@ def test_a_signal_during_cleanup_waits_for_the_cleanup():
             time.sleep(0.05)
 
 
+def test_a_signal_that_comes_during_a_weakref_callback_is_not_lost(capfd):
+    """Python runs the handler wherever the main thread is; in a weakref callback (an object freed
+    mid-run) its exception is "ignored": the signal is delivered again, outside it."""
+    import weakref
+
+    class Thing:
+        pass
+
+    steps = []
+
+    def callback(_ref):
+        steps.append("callback")
+        os.kill(os.getpid(), signal.SIGTERM)
+        for _ in range(10_000):  # the handler runs here, where an exception cannot propagate
+            pass
+        steps.append("not interrupted")  # (the handler would not have run inside)
+
+    with stop_signals_interrupt():
+        with pytest.raises(Interrupted, match="interrupted by SIGTERM"):
+            thing = Thing()
+            ref = weakref.ref(thing, callback)
+            del thing  # frees it: the callback runs
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline:
+                time.sleep(0.01)
+    assert steps == ["callback"] and ref() is None  # the handler ran inside the callback
+    assert "Exception ignored" not in capfd.readouterr().err
+
+
+def test_a_signal_in_a_writers_constructor_leaves_no_temp_file(tmp_path, monkeypatch):
+    from labelgen.shard import writer as writer_module
+
+    real = h5py.File
+
+    def create_then_interrupted(*args, **kwargs):  # the signal lands once HDF5 has created the file
+        real(*args, **kwargs).close()
+        raise Interrupted(signal.SIGTERM)
+
+    monkeypatch.setattr(writer_module.h5py, "File", create_then_interrupted)
+    with pytest.raises(Interrupted):
+        writer_module.ShardWriter(tmp_path / "A.h5", 3)
+    assert _partials(tmp_path) == []
+
+
+def test_a_signal_before_a_writer_is_entered_leaves_no_temp_file(tmp_path):
+    """Between the constructor and ``__enter__`` no context manager owns the temp file yet: the
+    way out of the interrupt removes it."""
+    from labelgen.shard.writer import ShardWriter
+
+    with pytest.raises(Interrupted):
+        with stop_signals_interrupt():
+            ShardWriter(tmp_path / "A.h5", 3)  # created, never entered: as if the signal came right here
+            assert _partials(tmp_path) == [f".A.h5.{os.getpid()}.partial"]
+            raise Interrupted(signal.SIGHUP)
+    assert _partials(tmp_path) == []
+
+
 def test_an_ignored_signal_stays_ignored():
     previous = signal.signal(signal.SIGHUP, signal.SIG_IGN)  # as under nohup
     try:
@@ -320,12 +378,22 @@ def _tables(out: Path) -> dict[str, dict[str, np.ndarray]]:
     return tables
 
 
+@dataclass
+class Uninterrupted:
+    tables: dict[str, dict[str, np.ndarray]]  # the shards' contents
+    writing: float  # seconds from the first temp file to the end of the process
+
+
 @pytest.fixture(scope="module")
-def uninterrupted(two_sequence_root, tmp_path_factory):
+def uninterrupted(two_sequence_root, tmp_path_factory) -> Uninterrupted:
     out = tmp_path_factory.mktemp("uninterrupted")
-    result = _run(two_sequence_root, out, SLOW)
-    assert result.returncode == 0, result.stderr
-    return _tables(out)
+    proc = _start(two_sequence_root, out)
+    while not _partials(out) and proc.poll() is None:
+        time.sleep(0.005)
+    first = time.monotonic()
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr
+    return Uninterrupted(_tables(out), time.monotonic() - first)
 
 
 @pytest.mark.slow
@@ -337,11 +405,15 @@ def test_repeated_kills_leave_no_half_written_shard_and_a_rerun_matches_an_unint
     rng = random.Random(signum)
     out = tmp_path / "out"
     landed = 0
-    for _ in range(3):
-        proc, stderr, sent_at = _kill_while_writing(two_sequence_root, out, signum, rng.uniform(0.0, 1.0))
+    # As the first shard starts, then twice while the shards are written, whatever this machine's
+    # speed (the writing time of an uninterrupted run; a late one lands at the very end).
+    for delay in (0.0, *(rng.uniform(0.0, 0.8) * uninterrupted.writing for _ in range(2))):
+        proc, stderr, sent_at = _kill_while_writing(two_sequence_root, out, signum, delay)
         _assert_no_half_written_shard(out)
         if sent_at is None:
             assert proc.returncode == 0, stderr
+            for shard in out.glob("*.h5"):  # it finished first: give the next signal work to interrupt
+                shard.unlink()
             continue
         landed += 1
         if signum == signal.SIGKILL:
@@ -354,7 +426,7 @@ def test_repeated_kills_leave_no_half_written_shard_and_a_rerun_matches_an_unint
             # drops signals, though poll() still says it runs). Either way every shard is complete,
             # and the last one was written before the signal was sent (a signal lost mid-run fails).
             shards = sorted(out.glob("*.h5"))
-            assert [p.name for p in shards] == sorted(uninterrupted), stderr
+            assert [p.name for p in shards] == sorted(uninterrupted.tables), stderr
             assert max(p.stat().st_mtime for p in shards) <= sent_at, stderr
         else:
             assert proc.returncode == 128 + signum and f"interrupted by {name}" in stderr, stderr
@@ -363,8 +435,8 @@ def test_repeated_kills_leave_no_half_written_shard_and_a_rerun_matches_an_unint
     rerun = _run(two_sequence_root, out, SLOW)
     assert rerun.returncode == 0, rerun.stderr
     tables = _tables(out)
-    assert tables.keys() == uninterrupted.keys()
-    for shard, columns in uninterrupted.items():
+    assert tables.keys() == uninterrupted.tables.keys()
+    for shard, columns in uninterrupted.tables.items():
         assert tables[shard].keys() == columns.keys()
         for key, value in columns.items():
             np.testing.assert_array_equal(tables[shard][key], value, err_msg=f"{shard} {key}")
