@@ -75,6 +75,7 @@ from labelgen.mot.sequence import Frame
 from labelgen.windows import FinalFrame, Stitcher, Window
 from teachers.base import DepthPrediction, DepthTeacher, MaskSet, SegmentRequest, Segmenter, WindowInput
 from teachers.checks import is_tensor
+from teachers.transfer import host_arrays
 
 #: Decoded windows queued for the teacher: slack for when decoding is slowed down for a while.
 DECODED_QUEUE = 2
@@ -371,7 +372,7 @@ class _Stages:
             regions = boxes.regions(self.width, self.height)
             full = None
             if job.segmenter.uses_depth:  # (a host segmenter: the CPU stand-ins)
-                full = resize_depth_to_image(_host_copy(final.depth), self.width, self.height)
+                full = resize_depth_to_image(host_arrays([final.depth])[0], self.width, self.height)
             request = SegmentRequest(
                 image=decoded.images[decoded.slots[final.index]],
                 boxes=boxes.xywh,
@@ -417,7 +418,7 @@ class _Stages:
         """The label stage with the depth and masks on ``label_device``; only the labels, the
         normalisation sample, the features and the depth to store come back."""
         from labelgen.labels_torch import compute_labels_torch, norm_sample_torch, resize_depth_torch
-        from teachers.transfer import to_device, to_host
+        from teachers.transfer import to_device
 
         job, final, device = self.job, segmented.final, self.job.label_device
         depth = final.depth if is_tensor(final.depth) else to_device(final.depth, device)
@@ -434,8 +435,7 @@ class _Stages:
         stored = {f"feature:{name}": final.features[name] for name in job.features}
         if job.save_depth:
             stored["depth"] = final.depth
-        host = {key: value for key, value in stored.items() if not is_tensor(value)}
-        host |= to_host({key: value for key, value in stored.items() if is_tensor(value)})  # one wait
+        host = dict(zip(stored, host_arrays(list(stored.values()))))  # one copy back
         return _Labelled(
             segmented, labels, sample, host.get("depth"), {name: host[f"feature:{name}"] for name in job.features},
         )
@@ -444,9 +444,10 @@ class _Stages:
         """A ConfigError unless ``labels`` equal numpy's on the same depth and masks (to 1e-5)."""
         from labelgen.labels_torch import labels_disagreement
 
-        masks = MaskSet([_host_copy(m) for m in segmented.masks.masks], segmented.masks.fallback)
+        full, *masks = host_arrays([full, *segmented.masks.masks])  # one copy back
         want = compute_labels(
-            _host_copy(full), self.kind, segmented.regions, masks, segmented.frame.boxes.clipped, self.job.keep_overlaps,
+            full, self.kind, segmented.regions, MaskSet(masks, segmented.masks.fallback), segmented.frame.boxes.clipped,
+            self.job.keep_overlaps,
         )
         problem = labels_disagreement(labels, want)
         if problem is not None:
@@ -640,13 +641,3 @@ class _Overlapped:
 
 
 _END = object()  # the end of a stage's items
-
-
-def _host_copy(value: Any) -> np.ndarray:
-    """A tensor's values on the host (a host array as it is)."""
-    if not is_tensor(value):
-        return value
-    from teachers.transfer import to_host
-
-    (host,) = to_host([value])
-    return host

@@ -47,6 +47,7 @@ from labelgen.labels import (
     valid_depth,
 )
 from teachers.base import DepthKind, MaskSet
+from teachers.transfer import host_arrays
 
 if TYPE_CHECKING:
     import torch
@@ -85,14 +86,6 @@ def _as_tensor(value: Any, device: "torch.device") -> "torch.Tensor":
     return to_device(np.asarray(value), device)
 
 
-def _host(value: Any) -> np.ndarray:
-    import torch
-
-    if isinstance(value, torch.Tensor):
-        return value.detach().cpu().numpy()
-    return np.asarray(value)
-
-
 def _empty_labels() -> InstanceLabels:
     return InstanceLabels(
         np.zeros(0, np.float32),
@@ -129,7 +122,7 @@ def _flat_masks(
     if all(isinstance(m, torch.Tensor) for m in masks.masks):
         parts = [m.reshape(-1).to(device=device, dtype=torch.bool) for m in masks.masks]
         return torch.cat(parts) if parts else torch.zeros(0, dtype=torch.bool, device=device)
-    flat = np.concatenate([_host(m).astype(bool, copy=False).ravel() for m in masks.masks])
+    flat = np.concatenate([m.astype(bool, copy=False).ravel() for m in host_arrays(masks.masks)])
     return _as_tensor(flat, device)
 
 
@@ -209,7 +202,7 @@ def compute_labels_torch(
     from teachers.transfer import to_host
 
     dev = _device_of(depth, device)
-    box = np.asarray(_host(regions), dtype=np.int64).reshape(-1, 4)
+    box = np.asarray(host_arrays([regions])[0], dtype=np.int64).reshape(-1, 4)
     n = box.shape[0]
     if n == 0:
         return _empty_labels()

@@ -159,23 +159,24 @@ def grid_indices(shape: tuple[int, ...], grid: int) -> tuple[np.ndarray, np.ndar
     return np.linspace(0, h - 1, min(grid, h)).astype(int), np.linspace(0, w - 1, min(grid, w)).astype(int)
 
 
-def _grid_samples(maps: list, grid: int | None) -> np.ndarray:
-    """The maps' pixels on the fit grid (all of them when ``grid`` is None), stacked, on the host."""
-    if not is_tensor(maps[0]):
+def _grid_samples(groups: list[list], grid: int | None) -> list[np.ndarray]:
+    """Per group of maps, their pixels on the fit grid (all of them when ``grid`` is None), stacked,
+    on the host (tensors: sampled on their device, one copy back for every group)."""
+    if not is_tensor(groups[0][0]):
         if grid is None:
-            return np.stack(maps)
-        rows, cols = np.ix_(*grid_indices(maps[0].shape, grid))
-        return np.stack([m[rows, cols] for m in maps])
+            return [np.stack(maps) for maps in groups]
+        rows, cols = np.ix_(*grid_indices(groups[0][0].shape, grid))
+        return [np.stack([m[rows, cols] for m in maps]) for maps in groups]
     import torch
 
     from teachers.transfer import to_host
 
-    stacked = torch.stack(maps)
+    stacked = [torch.stack(maps) for maps in groups]
     if grid is not None:
-        rows, cols = (torch.from_numpy(v).to(stacked.device) for v in grid_indices(tuple(stacked.shape), grid))
-        stacked = stacked[:, rows][:, :, cols]
-    (host,) = to_host([stacked])
-    return host
+        device, shape = stacked[0].device, tuple(stacked[0].shape)
+        rows, cols = (torch.from_numpy(v).to(device) for v in grid_indices(shape, grid))
+        stacked = [s[:, rows][:, :, cols] for s in stacked]
+    return to_host(stacked)
 
 
 def _scaled(raw, scale: float, shift: float):
@@ -227,8 +228,7 @@ class Stitcher:
         raw = {i: prediction.depth[slot] for i, slot in first_slot.items()}
         scale, shift = 1.0, 0.0
         if overlap and self.kind.is_relative and not self.teacher_aligns:
-            source = _grid_samples([raw[i] for i in overlap], self.fit_grid)
-            target = _grid_samples([self._depth[i] for i in overlap], self.fit_grid)
+            source, target = _grid_samples([[raw[i] for i in overlap], [self._depth[i] for i in overlap]], self.fit_grid)
             scale, shift = fit_overlap_scale_shift(source, target)
         self.scales.append(scale)
         self.shifts.append(shift)

@@ -45,6 +45,19 @@ def to_device(array: np.ndarray, device: "torch.device | str") -> "torch.Tensor"
     return torch.from_numpy(array).to(device)
 
 
+def host_arrays(values: Sequence[Any]) -> list[np.ndarray]:
+    """``values`` (tensors on any device, or host arrays) as host arrays: the tensors copied in one
+    :func:`to_host` (one wait), the rest as they are (``np.asarray``)."""
+    from teachers.checks import is_tensor
+
+    tensors = [i for i, value in enumerate(values) if is_tensor(value)]
+    out = [value if i in tensors else np.asarray(value) for i, value in enumerate(values)]
+    if tensors:
+        for i, array in zip(tensors, to_host([values[i] for i in tensors])):
+            out[i] = array
+    return out
+
+
 def _torch_dtype(dtype: np.dtype) -> "torch.dtype":
     import torch
 
