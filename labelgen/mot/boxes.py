@@ -103,6 +103,11 @@ class BoxFilter:
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
                 raise ConfigError(f"box filter: {name}={value!r} must be a finite number >= 0")
+        if self.min_visibility > 1:
+            raise ConfigError(
+                f"box filter: min_visibility={self.min_visibility!r} must be in [0, 1] (gt visibility is a fraction; "
+                "above 1 no box is kept)"
+            )
         if self.gt_columns not in (6, 7, 8, 9):
             raise ConfigError(f"box filter: gt_columns={self.gt_columns!r} must be 6, 7, 8 or 9")
 

@@ -60,7 +60,7 @@ def discover(
                 root,
             )
         found = candidates
-    names = {p.name for p in found}
+    names = {p.resolve().name for p in found}  # folder names: a sequence is its folder (labelgen.mot.naming)
     if seqmap is not None:
         entries = _seqmap_entries(seqmap)
         if not entries:
@@ -68,10 +68,10 @@ def discover(
         for name, line in entries:
             if name not in names:
                 raise DataError(f"sequence {name!r} not found under {root}", seqmap, line)
-        found = [p for p in found if p.name in {name for name, _ in entries}]
+        found = [p for p in found if p.resolve().name in {name for name, _ in entries}]
     if sequences:
         for name in sequences:
             if name not in names:
                 raise DataError(f"sequence {name!r} (from --sequences) not found", root)
-        found = [p for p in found if p.name in set(sequences)]
+        found = [p for p in found if p.resolve().name in set(sequences)]
     return found

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import configparser
 import math
-from dataclasses import dataclass
-from pathlib import Path
+import re
+from dataclasses import dataclass, field
+from pathlib import Path, PurePosixPath, PureWindowsPath
+from typing import Mapping
 
 from labelgen.errors import DataError
+from labelgen.mot.naming import unsafe_component
 
 REQUIRED_KEYS = ("name", "imDir", "frameRate", "seqLength", "imWidth", "imHeight", "imExt")
 MAX_SIDE = 1 << 20  # pixels: beyond any real camera (gigapixel panoramas are ~27k wide), within int32 maths
@@ -26,6 +29,44 @@ class SeqInfo:
     height: int
     im_ext: str
     path: Path
+    lines: Mapping[str, int] = field(default_factory=dict, compare=False)  # key -> 1-based line in the file
+
+    def line(self, key: str) -> int | None:
+        """The line of ``key`` in the file, for messages (None if unknown)."""
+        return self.lines.get(key)
+
+
+_KEY = re.compile(r"^\s*([^=:\s][^=:]*?)\s*[=:]")
+_SECTION = re.compile(r"^\s*\[([^\]]*)\]")
+
+
+def _key_lines(text: str) -> dict[str, int]:
+    """The 1-based line of each key of the ``[Sequence]`` section (the first occurrence)."""
+    lines: dict[str, int] = {}
+    section = None
+    for number, line in enumerate(text.splitlines(), start=1):
+        head = _SECTION.match(line)
+        if head:
+            section = head.group(1).strip()
+            continue
+        key = _KEY.match(line)
+        if section == "Sequence" and key and not line.lstrip().startswith(("#", ";")):
+            lines.setdefault(key.group(1), number)
+    return lines
+
+
+def check_image_dir(im_dir: str) -> str | None:
+    """Why ``imDir`` cannot name a folder inside the sequence folder, or None when it can: it must be
+    a relative path without ``..`` (either separator), such as ``img1``."""
+    if not im_dir:
+        return "is empty"
+    if PurePosixPath(im_dir).is_absolute() or PureWindowsPath(im_dir).is_absolute() or PureWindowsPath(im_dir).drive:
+        return "is an absolute path"
+    if ".." in PureWindowsPath(im_dir).parts or ".." in PurePosixPath(im_dir).parts:
+        return "goes up with '..'"
+    if any(ord(c) < 32 for c in im_dir):
+        return "contains a control character"
+    return None
 
 
 def read_seqinfo(path: Path) -> SeqInfo:
@@ -50,36 +91,58 @@ def read_seqinfo(path: Path) -> SeqInfo:
     if not parser.has_section("Sequence"):
         raise DataError("no [Sequence] section", path)
     section = parser["Sequence"]
+    lines = _key_lines(text)
     missing = [key for key in REQUIRED_KEYS if key not in section]
     if missing:
         raise DataError(f"missing key(s) {', '.join(missing)} in [Sequence]", path)
 
     def number(key: str, kind: type, maximum: float = math.inf) -> int | float:
         raw = section[key].strip()
+        line = lines.get(key)
         try:
             value = float(raw)
         except ValueError:
-            raise DataError(f"{key}={raw!r} is not a number", path) from None
+            raise DataError(f"{key}={raw!r} is not a number", path, line) from None
         if kind is int and math.isfinite(value):
             if value != int(value):
-                raise DataError(f"{key}={raw!r} is not a whole number", path)
+                raise DataError(f"{key}={raw!r} is not a whole number", path, line)
             value = int(value)
         if not math.isfinite(value):
-            raise DataError(f"{key}={raw!r} is not a finite number", path)
+            raise DataError(f"{key}={raw!r} is not a finite number", path, line)
         if value <= 0:
-            raise DataError(f"{key}={raw!r} must be positive", path)
+            raise DataError(f"{key}={raw!r} must be positive", path, line)
         if value > maximum:
-            raise DataError(f"{key}={raw!r} is too large (at most {maximum})", path)
+            raise DataError(f"{key}={raw!r} is too large (at most {maximum})", path, line)
         return value
 
+    name = section["name"].strip()
+    reason = unsafe_component(name) if name else None
+    if reason is not None:
+        raise DataError(
+            f"name={name!r} is not a single safe file name: {reason} (shards are named after the sequence folder; "
+            "fix or remove the name)",
+            path, lines.get("name"),
+        )
+    im_dir = section["imDir"].strip()
+    reason = check_image_dir(im_dir)
+    if reason is not None:
+        raise DataError(
+            f"imDir={im_dir!r} {reason}: it must name a folder inside the sequence folder (a relative path "
+            "without '..', such as img1)",
+            path, lines.get("imDir"),
+        )
     ext = section["imExt"].strip()
+    reason = unsafe_component(ext.lstrip(".")) if ext.lstrip(".") else "it is empty"
+    if reason is not None:
+        raise DataError(f"imExt={ext!r} is not a file extension: {reason}", path, lines.get("imExt"))
     return SeqInfo(
-        name=section["name"].strip(),
-        im_dir=section["imDir"].strip(),
+        name=name,
+        im_dir=im_dir,
         frame_rate=float(number("frameRate", float)),
         seq_length=int(number("seqLength", int, MAX_FRAMES)),
         width=int(number("imWidth", int, MAX_SIDE)),
         height=int(number("imHeight", int, MAX_SIDE)),
         im_ext=ext if ext.startswith(".") else "." + ext,
         path=path,
+        lines=lines,
     )

@@ -1,10 +1,11 @@
 """One MOT sequence on disk: its metadata, its images, and its filtered gt boxes per frame.
 
-Frame numbering rule: gt frame numbers are 1-based. When the image names are distinct numbers
-of at least 1 (MOT17 ``000001.jpg``, DanceTrack ``00000001.jpg``) a frame's number is its
-image's number, so a gap in the images stays a gap (and images starting after 1 are reported).
-Otherwise (QuadTrack-style names that start at ``000000.jpg``, or non-numeric names) gt frame
-k is the k-th image of the sorted image directory.
+Naming and numbering (:mod:`labelgen.mot.naming`): a sequence is named after its folder; a
+frame's number is the number in its image's name (``000042.jpg`` is gt frame 42; names from
+``000000`` are numbered from 0, frame = number + 1), so a gap in the images stays a gap and a
+stray file never shifts a label onto another image. Files that do not follow the sequence's
+naming pattern are left out and reported. Only when no image name carries a number is gt frame
+k the k-th image of the sorted image directory.
 """
 
 from __future__ import annotations
@@ -17,8 +18,9 @@ import numpy as np
 
 from labelgen.errors import DataError
 from labelgen.mot.boxes import Boxes, BoxFilter, DropCounts, MOT_CLASSES, pixel_regions
-from labelgen.mot.gt import INT32_MAX, GtTable, read_gt
+from labelgen.mot.gt import GtTable, read_gt
 from labelgen.mot.images import load_rgb
+from labelgen.mot.naming import listed, number_images, sequence_name
 from labelgen.mot.seqinfo import SeqInfo, read_seqinfo
 
 SPLITS = ("train", "val", "test")
@@ -85,17 +87,21 @@ class Sequence:
     numbering: str  # "name" or "position", see the module docstring
     box_filter: BoxFilter
     gt_path: Path | None
+    folder_name: str = ""  # the sequence's name: its folder's (labelgen.mot.naming.sequence_name)
+    pattern: str = ""  # the image naming pattern, e.g. ######.jpg
     rows_total: int = 0
     rows_kept: int = 0
     drops: DropCounts = field(default_factory=DropCounts)
     problems: list[Problem] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # what a user should know (logged at INFO), never an error
     classes_seen: dict[int, int] = field(default_factory=dict)  # all gt rows, before filters
     classes_kept: dict[int, int] = field(default_factory=dict)
     _boxes: dict[int, Boxes] = field(default_factory=dict, repr=False)
 
     @property
     def name(self) -> str:
-        return self.info.name or self.path.name
+        """The sequence's name: its folder's, whatever seqinfo.ini says (the one naming rule)."""
+        return self.folder_name or sequence_name(self.path)
 
     @property
     def has_gt(self) -> bool:
@@ -113,15 +119,13 @@ class Sequence:
     def open(cls, path: Path, box_filter: BoxFilter = BoxFilter(), strict: bool = False) -> "Sequence":
         """Read metadata and gt of the sequence folder ``path`` (no image is decoded)."""
         path = Path(path)
+        folder_name = sequence_name(path)
         info = read_seqinfo(path / "seqinfo.ini")
         image_dir = path / info.im_dir
         if not image_dir.is_dir():
-            raise DataError(f"image directory {info.im_dir!r} named in seqinfo.ini does not exist", info.path)
-        images = sorted(p for p in image_dir.iterdir() if p.suffix.lower() == info.im_ext.lower() and p.is_file())
-        if not images:
-            raise DataError(f"no {info.im_ext} images", image_dir)
-        numbers, numbering = _frame_numbers(images)
-        gt_path = path / "gt" / "gt.txt"
+            raise DataError(f"image directory {info.im_dir!r} named in seqinfo.ini does not exist", info.path, info.line("imDir"))
+        found = number_images(image_dir, info.im_ext)
+        images, numbers = list(found.paths), found.frames
         split = path.parent.name if path.parent.name in SPLITS else ""
         seq = cls(
             path=path,
@@ -129,11 +133,28 @@ class Sequence:
             split=split,
             image_paths=images,
             frame_numbers=numbers,
-            numbering=numbering,
+            numbering=found.numbering,
             box_filter=box_filter,
-            gt_path=gt_path if gt_path.is_file() else None,
+            gt_path=_gt_file(path),
+            folder_name=folder_name,
+            pattern=found.pattern,
         )
-        if numbering == "name" and numbers[0] > 1:
+        seq.notes += found.notes
+        if info.name and info.name != folder_name:
+            seq._problem(
+                f"name={info.name} differs from the folder name {folder_name}: the shard, the logs and COCO file "
+                "names use the folder name",
+                info.path, info.line("name"),
+            )
+        if found.left_out:
+            seq._problem(
+                f"left out {len(found.left_out)} file(s) that are not images of the naming pattern {found.pattern}: "
+                f"{listed(found.left_out)}",
+                image_dir,
+            )
+        for image, reason in found.unreadable:
+            seq._problem(f"cannot read image: {reason}", image)
+        if numbers[0] > 1:
             seq._problem(
                 f"images start at {images[0].name}, not at frame 1: frame numbers follow the image names",
                 image_dir,
@@ -142,13 +163,13 @@ class Sequence:
             seq._problem(
                 f"seqLength={info.seq_length} but only {len(images)} images in {info.im_dir}/ "
                 f"(processing the {len(images)} that exist)",
-                info.path,
+                info.path, info.line("seqLength"),
             )
         elif len(images) > info.seq_length:
             seq._problem(
                 f"seqLength={info.seq_length} but {len(images)} images in {info.im_dir}/ "
                 f"(processing the first {info.seq_length})",
-                info.path,
+                info.path, info.line("seqLength"),
             )
             seq.image_paths = images[: info.seq_length]
             seq.frame_numbers = numbers[: info.seq_length]
@@ -271,6 +292,7 @@ class Sequence:
             "size": f"{self.info.width}x{self.info.height}",
             "frame_rate": self.info.frame_rate,
             "numbering": self.numbering,
+            "pattern": self.pattern,
             "has_gt": self.has_gt,
             "rows_total": self.rows_total,
             "rows_kept": self.rows_kept,
@@ -279,22 +301,18 @@ class Sequence:
             "classes_kept": {MOT_CLASSES.get(c, str(c)) + f" ({c})": n for c, n in sorted(self.classes_kept.items())},
             "frames_with_boxes": len(self._boxes),
             "problems": [str(p) for p in self.problems],
+            "notes": list(self.notes),
         }
 
 
-def _frame_numbers(images: list[Path]) -> tuple[np.ndarray, str]:
-    stems = [p.stem for p in images]
-    if all(s.isdigit() for s in stems):
-        numbers = np.array([int(s) for s in stems], dtype=np.int64)
-        if numbers.min() >= 1 and np.unique(numbers).size == numbers.size:
-            if numbers.max() > INT32_MAX:
-                raise DataError(
-                    f"image names are numbers up to {numbers.max()} (timestamps?), beyond the largest frame number "
-                    f"{INT32_MAX}: rename the images to their frame numbers",
-                    images[0].parent,
-                )
-            order = np.argsort(numbers, kind="stable")
-            if np.any(order != np.arange(len(images))):  # names of unequal width sort wrongly as text
-                raise DataError("image names are numbers of unequal width; rename with zero padding", images[0].parent)
-            return numbers, "name"
-    return np.arange(1, len(images) + 1, dtype=np.int64), "position"
+def _gt_file(path: Path) -> Path | None:
+    """``gt/gt.txt`` of the sequence folder ``path``, or None when there is none (a test split); one
+    that exists but is not a readable file is a DataError, not "no gt"."""
+    gt = path / "gt" / "gt.txt"
+    if gt.is_file():
+        return gt
+    if gt.is_symlink() and not gt.exists():
+        raise DataError("gt file is a broken symbolic link", gt)
+    if gt.exists():
+        raise DataError("gt file is not a file (a folder?): labels need a gt.txt with one box per line", gt)
+    return None

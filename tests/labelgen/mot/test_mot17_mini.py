@@ -40,7 +40,7 @@ def test_seqlength_600_vs_4_frames_is_a_problem_not_an_error(seq, seq_dir):
     s = seq.summary()
     assert (s["frames_on_disk"], s["seq_length"]) == (4, 600)
     assert s["problems"] == [
-        f"{seq_dir / 'seqinfo.ini'}: seqLength=600 but only 4 images in img1/ (processing the 4 that exist)"
+        f"{seq_dir / 'seqinfo.ini'}:5: seqLength=600 but only 4 images in img1/ (processing the 4 that exist)"
     ]
     assert [f.frame for f in seq.frames()] == [1, 2, 3, 4]
 
@@ -50,7 +50,7 @@ def test_strict_refuses_the_seqlength_mismatch(seq_dir):
         Sequence.open(seq_dir, strict=True)
     assert err.value.path == seq_dir / "seqinfo.ini"
     assert str(err.value) == (
-        f"{seq_dir / 'seqinfo.ini'}: seqLength=600 but only 4 images in img1/ "
+        f"{seq_dir / 'seqinfo.ini'}:5: seqLength=600 but only 4 images in img1/ "
         "(processing the 4 that exist) (--strict)"
     )
 

@@ -22,6 +22,9 @@ GOOD = (
 )
 
 
+LINE = {row.split("=")[0]: number for number, row in enumerate(GOOD.splitlines(), start=1) if "=" in row}
+
+
 def write(tmp_path: Path, text: str | bytes) -> Path:
     path = tmp_path / "seqinfo.ini"
     if isinstance(text, bytes):
@@ -150,7 +153,7 @@ def test_non_number_names_key_value_and_file(tmp_path, key, raw):
     with pytest.raises(DataError) as err:
         read_seqinfo(path)
     assert err.value.path == path
-    assert str(err.value) == f"{path}: {key}={raw!r} is not a number"
+    assert str(err.value) == f"{path}:{LINE[key]}: {key}={raw!r} is not a number"
 
 
 def test_fractional_integer_keys_are_rejected_but_whole_floats_accepted(tmp_path):
@@ -174,7 +177,7 @@ def test_zero_or_negative_is_rejected(tmp_path, key, raw):
     path = write(tmp_path, with_line(key, f"{key}={raw}"))
     with pytest.raises(DataError) as err:
         read_seqinfo(path)
-    assert str(err.value) == f"{path}: {key}={raw!r} must be positive"
+    assert str(err.value) == f"{path}:{LINE[key]}: {key}={raw!r} must be positive"
 
 
 def test_not_an_ini_line_names_file_and_line(tmp_path):
@@ -225,7 +228,7 @@ def test_missing_image_dir_names_seqinfo(tmp_path, make_sequence):
     with pytest.raises(DataError) as err:
         Sequence.open(seq_dir)
     assert str(err.value) == (
-        f"{seq_dir / 'seqinfo.ini'}: image directory 'images' named in seqinfo.ini does not exist"
+        f"{seq_dir / 'seqinfo.ini'}:3: image directory 'images' named in seqinfo.ini does not exist"
     )
 
 
@@ -233,7 +236,7 @@ def test_no_images_with_the_seqinfo_extension(tmp_path, make_sequence):
     seq_dir = make_sequence(tmp_path, "S", 2, ext=".jpg", seqinfo={"imExt": ".png"})
     with pytest.raises(DataError) as err:
         Sequence.open(seq_dir)
-    assert str(err.value) == f"{seq_dir / 'img1'}: no .png images"
+    assert str(err.value) == f"{seq_dir / 'img1'}: no .png images (found only '000001.jpg', '000002.jpg')"
 
 
 def test_extension_match_ignores_case(tmp_path, make_sequence):
@@ -255,3 +258,55 @@ def test_the_largest_sizes_are_accepted(tmp_path):
     text = with_line("imWidth", "imWidth=1048576")
     info = read_seqinfo(write(tmp_path, text))
     assert info.width == 1 << 20
+
+
+# ---------------------------------------------------------------- names and folders that become paths
+
+
+@pytest.mark.parametrize("name, why", [
+    ("../../x", "it contains '/' (a path, not a name)"),
+    ("sub/seq", "it contains '/' (a path, not a name)"),
+    ("..", "'..' names a folder, not a file"),
+    ("a\\b", "it contains '\\' (a path, not a name)"),
+    ("tab\there", "it contains a control character"),
+])
+def test_a_name_that_is_not_one_safe_component_is_an_error_naming_file_and_line(tmp_path, name, why):
+    path = write(tmp_path, with_line("name", f"name={name}"))
+    with pytest.raises(DataError) as err:
+        read_seqinfo(path)
+    assert (err.value.path, err.value.line) == (path, 2)
+    assert str(err.value) == (
+        f"{path}:2: name={name!r} is not a single safe file name: {why} (shards are named after the sequence "
+        "folder; fix or remove the name)"
+    )
+
+
+def test_an_empty_name_is_no_name(tmp_path):
+    assert read_seqinfo(write(tmp_path, with_line("name", "name="))).name == ""
+
+
+@pytest.mark.parametrize("im_dir, why", [
+    ("/data/MOT17/train/MOT17-02/img1", "is an absolute path"),
+    ("../other/img1", "goes up with '..'"),
+    ("img1/../../x", "goes up with '..'"),
+    ("..\\x", "goes up with '..'"),
+    ("C:\\images", "is an absolute path"),
+])
+def test_an_image_dir_outside_the_sequence_folder_is_refused_in_one_line(tmp_path, im_dir, why):
+    path = write(tmp_path, with_line("imDir", f"imDir={im_dir}"))
+    with pytest.raises(DataError) as err:
+        read_seqinfo(path)
+    assert str(err.value) == (
+        f"{path}:3: imDir={im_dir!r} {why}: it must name a folder inside the sequence folder (a relative path "
+        "without '..', such as img1)"
+    )
+
+
+def test_a_nested_relative_image_dir_is_fine(tmp_path):
+    assert read_seqinfo(write(tmp_path, with_line("imDir", "imDir=images/rgb"))).im_dir == "images/rgb"
+
+
+def test_key_lines_skip_comments_and_other_sections(tmp_path):
+    text = "# made by hand\n[Other]\nname=zzz\n\n[Sequence]\n; a comment\nname=S\nimDir=img1\n" + GOOD.split("imDir=img1\n")[1]
+    info = read_seqinfo(write(tmp_path, text))
+    assert info.line("name") == 7 and info.line("imDir") == 8 and info.line("imExt") == 13

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import types
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from labelgen.errors import DataError
 from labelgen.mot import Boxes, BoxFilter, Sequence
 from labelgen.mot import images as images_module
 from labelgen.mot import sequence as sequence_module
+from conftest import frame_colour
 
 
 def row(frame, tid, x=1, y=1, w=10, h=10, flag=1, cls=1, vis=1.0):
@@ -109,11 +111,11 @@ def test_sportsmot_id_zero_and_spaces_after_commas(tmp_path, make_sequence):
     assert seq.boxes(2).track_id.tolist() == [0]
 
 
-def test_quadtrack_zero_based_names_use_position(tmp_path, make_sequence):
+def test_quadtrack_zero_based_names_are_numbered_from_zero(tmp_path, make_sequence):
     rows = [row(1, 1, x=100, w=50), row(2, 1, x=110, w=50), row(3, 1, x=2040, w=30)]
     seq_dir = make_sequence(tmp_path, "quad-01", 3, 2048, 480, first_index=0, gt_rows=rows)
     seq = Sequence.open(seq_dir)
-    assert seq.numbering == "position"
+    assert seq.numbering == "name"
     assert seq.size == (2048, 480)
     assert [p.name for p in seq.image_paths] == ["000000.jpg", "000001.jpg", "000002.jpg"]
     np.testing.assert_array_equal(seq.frame_numbers, [1, 2, 3])
@@ -128,17 +130,20 @@ def test_quadtrack_zero_based_names_use_position(tmp_path, make_sequence):
     assert frames[2].boxes.clipped.tolist() == [True]
     assert frames[0].load_image().shape == (480, 2048, 3)
     assert seq.drops.counts == {} and seq.problems == []
-    assert seq.summary()["numbering"] == "position" and seq.summary()["size"] == "2048x480"
+    assert seq.notes == ["image numbers start at 0 (000000.jpg): frame = image number + 1"]
+    assert seq.summary()["numbering"] == "name" and seq.summary()["size"] == "2048x480"
 
 
-def test_zero_based_names_with_a_gap_use_sorted_position(tmp_path, make_sequence):
-    # Documented rule: without 1-based numeric names, gt frame k is the k-th sorted image.
+def test_zero_based_names_with_a_gap_keep_the_gap(tmp_path, make_sequence):
+    # A frame's number is its own: 000003.jpg is frame 4 in a 0-based sequence, whatever its position.
     seq = Sequence.open(
-        make_sequence(tmp_path, "S", 3, image_names=[0, 1, 3], gt_rows=[row(3, 1)])
+        make_sequence(tmp_path, "S", 3, image_names=[0, 1, 3], gt_rows=[row(3, 1), row(4, 2)])
     )
-    assert seq.numbering == "position"
-    assert seq.frame_at(2).frame == 3 and seq.frame_at(2).image_path.name == "000003.jpg"
-    assert seq.frame_at(2).boxes.track_id.tolist() == [1]
+    assert seq.numbering == "name"
+    np.testing.assert_array_equal(seq.frame_numbers, [1, 2, 4])
+    assert seq.frame_at(2).frame == 4 and seq.frame_at(2).image_path.name == "000003.jpg"
+    assert seq.frame_at(2).boxes.track_id.tolist() == [2]
+    assert seq.drops.counts == {"no image for frame": 1}  # gt frame 3 (000002.jpg) is not on disk
 
 
 def test_one_based_names_with_a_gap_keep_the_gap(tmp_path, make_sequence):
@@ -163,15 +168,19 @@ def test_non_numeric_names_use_position(tmp_path, make_sequence):
     seq = Sequence.open(make_sequence(tmp_path, "S", 3, image_names=["frame_b", "frame_a", "frame_c"]))
     assert seq.numbering == "position"
     assert [p.name for p in seq.image_paths] == ["frame_a.jpg", "frame_b.jpg", "frame_c.jpg"]
+    assert seq.notes == [
+        "image names carry no frame numbers ('frame_a.jpg', 'frame_b.jpg' and 1 more): frame k is the k-th image "
+        "in sorted order"
+    ]
 
 
-def test_unpadded_numbers_of_unequal_width_are_an_error(tmp_path, make_sequence):
-    seq_dir = make_sequence(tmp_path, "S", 3, image_names=["1", "2", "10"])
-    with pytest.raises(DataError) as err:
-        Sequence.open(seq_dir)
-    assert str(err.value) == (
-        f"{seq_dir / 'img1'}: image names are numbers of unequal width; rename with zero padding"
-    )
+def test_unpadded_numbers_of_unequal_width_are_numbered_by_value(tmp_path, make_sequence):
+    rows = [row(2, 1), row(10, 2)]
+    seq = Sequence.open(make_sequence(tmp_path, "S", 3, image_names=["1", "2", "10"], gt_rows=rows))
+    assert seq.numbering == "name"
+    assert [p.name for p in seq.image_paths] == ["1.jpg", "2.jpg", "10.jpg"]
+    np.testing.assert_array_equal(seq.frame_numbers, [1, 2, 10])
+    assert seq.boxes(10).track_id.tolist() == [2] and seq.frame_at(2).boxes.track_id.tolist() == [2]
 
 
 def test_unpadded_single_digit_names_are_fine(tmp_path, make_sequence):
@@ -180,7 +189,7 @@ def test_unpadded_single_digit_names_are_fine(tmp_path, make_sequence):
     np.testing.assert_array_equal(seq.frame_numbers, [1, 2, 3])
 
 
-def test_other_files_in_the_image_dir_are_ignored(tmp_path, make_sequence):
+def test_other_files_in_the_image_dir_are_left_out_and_listed(tmp_path, make_sequence):
     seq_dir = make_sequence(tmp_path, "S", 2)
     (seq_dir / "img1" / "Thumbs.db").write_bytes(b"x")
     (seq_dir / "img1" / "notes.txt").write_text("hi")
@@ -188,6 +197,109 @@ def test_other_files_in_the_image_dir_are_ignored(tmp_path, make_sequence):
     (seq_dir / "img1" / "sub.jpg").mkdir()
     seq = Sequence.open(seq_dir)
     assert [p.name for p in seq.image_paths] == ["000001.jpg", "000002.jpg"]
+    assert [str(p) for p in seq.problems] == [
+        f"{seq_dir / 'img1'}: left out 4 file(s) that are not images of the naming pattern ######.jpg: "
+        "'000009.jpg.bak', 'Thumbs.db', 'notes.txt', 'sub.jpg/'"
+    ]
+
+
+def _clutter(img: Path) -> None:
+    """What real folders hold: a copy, macOS resource forks, Windows thumbnails."""
+    (img / "000001 (copy).jpg").write_bytes((img / "000001.jpg").read_bytes())
+    (img / "._000001.jpg").write_bytes(b"\x00\x05\x16\x07 resource fork")
+    (img / "._000002.jpg").write_bytes(b"\x00\x05\x16\x07 resource fork")
+    (img / "thumbs.db").write_bytes(b"x")
+
+
+def test_stray_files_never_shift_a_label_onto_another_image(tmp_path, make_sequence):
+    rows = [row(1, 1, x=1), row(2, 2, x=2), row(3, 3, x=3), row(4, 4, x=4)]
+    seq_dir = make_sequence(tmp_path, "S", 4, gt_rows=rows)
+    _clutter(seq_dir / "img1")
+    seq = Sequence.open(seq_dir)
+    assert seq.numbering == "name" and seq.pattern == "######.jpg"
+    assert [(f.frame, f.image_path.name, f.boxes.track_id.tolist()) for f in seq.frames()] == [
+        (1, "000001.jpg", [1]), (2, "000002.jpg", [2]), (3, "000003.jpg", [3]), (4, "000004.jpg", [4]),
+    ]
+    for frame in seq.frames():  # each label on its own image: the image's colour is its position's
+        np.testing.assert_allclose(frame.load_image()[0, 0], frame_colour(frame.frame - 1)[:3], atol=3)
+    assert [str(p) for p in seq.problems] == [
+        f"{seq_dir / 'img1'}: left out 4 file(s) that are not images of the naming pattern ######.jpg: "
+        "'._000001.jpg', '._000002.jpg', '000001 (copy).jpg', 'thumbs.db'"
+    ]
+    with pytest.raises(DataError, match="left out 4 file"):
+        Sequence.open(seq_dir, strict=True)
+
+
+def test_many_left_out_files_are_listed_once_with_a_count(tmp_path, make_sequence):
+    seq_dir = make_sequence(tmp_path, "S", 2)
+    for k in range(9):  # more resource forks than images: hidden files never count
+        (seq_dir / "img1" / f"._{k:06d}.jpg").write_bytes(b"x")
+    seq = Sequence.open(seq_dir)
+    assert len(seq.problems) == 1
+    assert str(seq.problems[0]).endswith(
+        "left out 9 file(s) that are not images of the naming pattern ######.jpg: '._000000.jpg', '._000001.jpg', "
+        "'._000002.jpg', '._000003.jpg', '._000004.jpg' and 4 more"
+    )
+
+
+def test_two_images_with_one_number_are_an_error_naming_both(tmp_path, make_sequence):
+    seq_dir = make_sequence(tmp_path, "S", 2, image_names=["000001", "000002", "0000001"])
+    with pytest.raises(DataError) as err:
+        Sequence.open(seq_dir)
+    assert str(err.value) == f"{seq_dir / 'img1'}: images '0000001.jpg' and '000001.jpg' both have frame number 1"
+
+
+def test_names_with_a_fixed_prefix_are_numbered_by_the_number_that_varies(tmp_path, make_sequence):
+    names = [f"cam1_v2_{k:05d}" for k in (1, 2, 4)]
+    seq = Sequence.open(make_sequence(tmp_path, "S", 3, image_names=names, gt_rows=[row(4, 7)]))
+    np.testing.assert_array_equal(seq.frame_numbers, [1, 2, 4])
+    assert seq.pattern == "cam1_v2_#####.jpg" and seq.frame_at(2).boxes.track_id.tolist() == [7]
+
+
+def test_names_that_vary_in_two_numbers_are_an_error(tmp_path, make_sequence):
+    seq_dir = make_sequence(tmp_path, "S", 2, image_names=["cam1_000001", "cam2_000002"])
+    with pytest.raises(DataError, match="image names differ in more than one number"):
+        Sequence.open(seq_dir)
+
+
+def test_a_broken_image_link_is_named(tmp_path, make_sequence):
+    seq_dir = make_sequence(tmp_path, "S", 2, gt_rows=[row(1, 1), row(3, 1)])
+    (seq_dir / "img1" / "000003.jpg").symlink_to(tmp_path / "gone.jpg")
+    seq = Sequence.open(seq_dir)
+    assert f"{seq_dir / 'img1' / '000003.jpg'}: cannot read image: broken symbolic link" in [str(p) for p in seq.problems]
+    assert seq.drops.counts == {"no image for frame": 1}
+
+
+def test_an_unlistable_image_folder_is_one_error(tmp_path, make_sequence):
+    import os
+
+    if os.geteuid() == 0:
+        pytest.skip("root lists any folder")
+    seq_dir = make_sequence(tmp_path, "S", 2)
+    (seq_dir / "img1").chmod(0o000)
+    try:
+        with pytest.raises(DataError, match="cannot list the image folder: Permission denied"):
+            Sequence.open(seq_dir)
+    finally:
+        (seq_dir / "img1").chmod(0o755)
+
+
+def test_a_gt_path_that_is_a_folder_is_an_error_not_a_test_split(tmp_path, make_sequence):
+    seq_dir = make_sequence(tmp_path, "S", 2)
+    (seq_dir / "gt" / "gt.txt").mkdir(parents=True)
+    with pytest.raises(DataError) as err:
+        Sequence.open(seq_dir)
+    assert str(err.value) == (
+        f"{seq_dir / 'gt' / 'gt.txt'}: gt file is not a file (a folder?): labels need a gt.txt with one box per line"
+    )
+
+
+def test_a_gt_link_to_nothing_is_an_error(tmp_path, make_sequence):
+    seq_dir = make_sequence(tmp_path, "S", 2)
+    (seq_dir / "gt").mkdir()
+    (seq_dir / "gt" / "gt.txt").symlink_to(tmp_path / "gone.txt")
+    with pytest.raises(DataError, match="gt file is a broken symbolic link"):
+        Sequence.open(seq_dir)
 
 
 # ---------------------------------------------------------------- test splits and seqLength
@@ -212,12 +324,12 @@ def test_seqlength_larger_than_images_is_a_problem_frames_still_processed(tmp_pa
     seq = Sequence.open(seq_dir)
     assert seq.num_frames == 2 and seq.info.seq_length == 10
     assert seq.summary()["problems"] == [
-        f"{seq_dir / 'seqinfo.ini'}: seqLength=10 but only 2 images in img1/ (processing the 2 that exist)"
+        f"{seq_dir / 'seqinfo.ini'}:5: seqLength=10 but only 2 images in img1/ (processing the 2 that exist)"
     ]
     assert [len(f.boxes) for f in seq.frames()] == [1, 1]
     with pytest.raises(DataError) as err:
         Sequence.open(seq_dir, strict=True)
-    assert err.value.path == seq_dir / "seqinfo.ini" and err.value.line is None
+    assert err.value.path == seq_dir / "seqinfo.ini" and err.value.line == 5
     assert str(err.value).endswith("(processing the 2 that exist) (--strict)")
 
 
@@ -228,10 +340,10 @@ def test_seqlength_smaller_than_images_processes_the_first_seqlength(tmp_path, m
     assert [p.name for p in seq.image_paths] == ["000001.jpg", "000002.jpg"]
     np.testing.assert_array_equal(seq.frame_numbers, [1, 2])
     assert seq.summary()["problems"][0] == (
-        f"{seq_dir / 'seqinfo.ini'}: seqLength=2 but 4 images in img1/ (processing the first 2)"
+        f"{seq_dir / 'seqinfo.ini'}:5: seqLength=2 but 4 images in img1/ (processing the first 2)"
     )
     assert seq.drops.counts == {"no image for frame": 2}
-    with pytest.raises(DataError, match=r"seqinfo\.ini: seqLength=2 but 4 images"):
+    with pytest.raises(DataError, match=r"seqinfo\.ini:5: seqLength=2 but 4 images"):
         Sequence.open(seq_dir, strict=True)
 
 
@@ -386,7 +498,7 @@ def test_summary(tmp_path, make_sequence):
     )
     s = Sequence.open(seq_dir).summary()
     assert s == {
-        "name": "MOT20-01",  # from seqinfo.ini, not the folder name
+        "name": "folder",  # the folder's name, not seqinfo.ini's (reported below)
         "path": str(seq_dir),
         "split": "val",
         "frames_on_disk": 2,
@@ -394,6 +506,7 @@ def test_summary(tmp_path, make_sequence):
         "size": "64x48",
         "frame_rate": 25.0,
         "numbering": "name",
+        "pattern": "######.jpg",
         "has_gt": True,
         "rows_total": 4,
         "rows_kept": 2,
@@ -401,7 +514,12 @@ def test_summary(tmp_path, make_sequence):
         "classes_seen": {"pedestrian (1)": 2, "occluder (9)": 1, "14 (14)": 1},
         "classes_kept": {"pedestrian (1)": 1, "14 (14)": 1},
         "frames_with_boxes": 1,
-        "problems": [f"{seq_dir / 'gt' / 'gt.txt'}:4: negative box width or height, row dropped"],
+        "problems": [
+            f"{seq_dir / 'seqinfo.ini'}:2: name=MOT20-01 differs from the folder name folder: the shard, the logs "
+            "and COCO file names use the folder name",
+            f"{seq_dir / 'gt' / 'gt.txt'}:4: negative box width or height, row dropped",
+        ],
+        "notes": [],
     }
 
 
