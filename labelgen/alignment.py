@@ -9,15 +9,18 @@ both are fixed, the ``deptr-mot`` profile can store teacher maps already resampl
 
 The losses here are labelgen's own implementation of the paper's (Eqs. 5-6) as the authors'
 code computes them: :func:`depth_target_loss` and :func:`cosine_alignment_loss`.
+
+torch is imported where a function uses it, so that the table :data:`DEPTR_ALIGNMENT` (what the
+deptr-mot profile checks its options against) costs no torch import.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Mapping, Sequence
+from typing import TYPE_CHECKING, Mapping, Sequence
 
-import torch
-import torch.nn.functional as F
+if TYPE_CHECKING:
+    import torch
 
 # teacher feature -> (detector map stride, channels it is squeezed to)
 DEPTR_ALIGNMENT: Mapping[str, tuple[int, int]] = {"layer_2": (8, 48), "layer_3": (16, 96), "layer_4": (32, 192)}
@@ -31,6 +34,8 @@ def detector_map_size(input_hw: tuple[int, int], stride: int) -> tuple[int, int]
 
 def resample_channels(maps: torch.Tensor, channels: int) -> torch.Tensor:
     """(N, C, h, w) -> (N, channels, h, w): linear interpolation along C, align_corners=True."""
+    import torch.nn.functional as F
+
     n, c, h, w = maps.shape
     flat = maps.permute(0, 2, 3, 1).reshape(n * h * w, 1, c)
     out = F.interpolate(flat, size=channels, mode="linear", align_corners=True)
@@ -39,6 +44,8 @@ def resample_channels(maps: torch.Tensor, channels: int) -> torch.Tensor:
 
 def loss_ready(maps: torch.Tensor, channels: int, size: tuple[int, int]) -> torch.Tensor:
     """Teacher maps (N, C, h, w) -> (N, channels, *size): what the alignment loss compares with."""
+    import torch.nn.functional as F
+
     squeezed = resample_channels(maps, channels)
     return F.interpolate(squeezed, size=size, mode="bilinear", align_corners=True)
 
@@ -52,6 +59,9 @@ def loss_ready_for_input(name: str, maps: torch.Tensor, input_hw: tuple[int, int
 def cosine_alignment_loss(detector_maps: Sequence[torch.Tensor], teacher_maps: Sequence[torch.Tensor]) -> torch.Tensor:
     """Mean over scales of 1 - mean cosine similarity (over channels) between the detector maps
     (N, 256, h_i, w_i), squeezed along channels, and loss-ready teacher maps (N, c_i, h_i, w_i)."""
+    import torch
+    import torch.nn.functional as F
+
     if len(detector_maps) != len(teacher_maps) or not detector_maps:
         raise ValueError(f"expected as many detector as teacher maps (>= 1), got {len(detector_maps)} and {len(teacher_maps)}")
     losses = []
@@ -66,6 +76,8 @@ def cosine_alignment_loss(detector_maps: Sequence[torch.Tensor], teacher_maps: S
 def depth_target_loss(predicted: torch.Tensor, target: torch.Tensor, scale: float = 25.0) -> torch.Tensor:
     """The authors' instance-depth loss: ``mse(predicted * scale, target) / M / scale`` over the M
     matched boxes ((M,) or (M, 1) each); 0 when there is none."""
+    import torch.nn.functional as F
+
     predicted = predicted.reshape(-1)
     target = target.reshape(-1).to(predicted.dtype)
     if predicted.shape != target.shape:

@@ -13,7 +13,10 @@ import click
 from labelgen import __version__
 from labelgen.cli_consume import export_coco_command, preview_command, qa_command
 from labelgen.errors import LabelgenError
-from labelgen.shard.writer import COMPRESSIONS
+from labelgen.labels import FLAGGED_MEANING
+from labelgen.profiles import PROFILES
+from labelgen.profiles.default import LABELS_ON
+from labelgen.shard.writer import COMPRESSIONS, FEATURE_DTYPES
 
 log = logging.getLogger("labelgen")
 
@@ -164,6 +167,30 @@ def _box_filter(keep_ignored: bool, classes: str | None, min_visibility: float, 
     return BoxFilter(keep_ignored, wanted, min_visibility, min_size, gt_columns)
 
 
+def _given(ctx: click.Context) -> list[str]:
+    """The parameters of ``ctx``'s command given on the command line (or in the environment)."""
+    from click.core import ParameterSource
+
+    given = (ParameterSource.COMMANDLINE, ParameterSource.ENVIRONMENT)
+    return [p.name for p in ctx.command.params if p.name and ctx.get_parameter_source(p.name) in given]
+
+
+def check_output_file(path: Path, option: str, suffix: str) -> None:
+    """A ConfigError, before any work, unless ``path`` can be written as a ``suffix`` file: it must end
+    in ``suffix`` (whose format it will hold), not be a folder, and its folder must exist and be writable."""
+    from labelgen.errors import ConfigError
+
+    if path.suffix.lower() != suffix:
+        raise ConfigError(f"{option} {path}: the file is written as {suffix[1:].upper()}; give a name ending in {suffix}")
+    if path.is_dir():
+        raise ConfigError(f"{option} {path}: is a folder, not a file")
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise ConfigError(f"{option} {path}: its folder {folder} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ConfigError(f"{option} {path}: cannot write in its folder {folder}")
+
+
 def _names(text: str | None) -> list[str] | None:
     return [s.strip() for s in text.split(",") if s.strip()] if text else None
 
@@ -218,7 +245,10 @@ def datasets(root: Path, seqmap, sequences, keep_ignored, classes, min_visibilit
         click.secho(f"{info['name']}{split}", bold=True)
         frames_note = "" if info["frames_on_disk"] == info["seq_length"] else "  <-- differs"
         click.echo(f"  frames       {info['frames_on_disk']} on disk, seqLength {info['seq_length']}{frames_note}")
-        click.echo(f"  images       {info['size']} @ {info['frame_rate']:g} fps, numbered by {info['numbering']}")
+        numbered = f"numbered by name ({info['pattern']})" if info["numbering"] == "name" else "numbered by position"
+        click.echo(f"  images       {info['size']} @ {info['frame_rate']:g} fps, {numbered}")
+        for note in info["notes"]:
+            click.echo(f"  note         {note}")
         verdict = f"{info['images_bad']} unusable" if info["images_bad"] else "fine"
         if check_images:
             click.echo(f"  decoded      {info['images_checked']} of {info['frames_on_disk']} images: {verdict}")
@@ -312,18 +342,18 @@ def teachers() -> None:
 @click.option("--device", default="cpu", show_default=True, type=click.Choice(["cpu", "cuda"]), help="Where teachers run.")
 @click.option("--depth-compression", default="gzip", show_default=True, type=click.Choice(COMPRESSIONS), help="HDF5 compression of --save-depth maps (gzip and lzf need no plugin).")
 @click.option("--feature-compression", default="none", show_default=True, type=click.Choice(COMPRESSIONS), help="HDF5 compression of feature maps (float16 features barely compress; gzip reads ~10x slower).")
-@click.option("--feature-dtype", default="float16", show_default=True, type=click.Choice(["float16", "float32", "bfloat16", "int8"]),
+@click.option("--feature-dtype", default="float16", show_default=True, type=click.Choice(FEATURE_DTYPES),
               help="Storage type of feature maps; readers decode every one to float32 (schemas/shard_v2.md, 'Feature "
                    "encodings'). float32: exact teacher output, twice the bytes; bfloat16: float32's range, 2^-8 relative "
                    "error, in a uint16 dataset; int8: half of float16's bytes, symmetric per (frame, channel) with a float32 "
                    "scale beside the data (per-token cosine to float32 >= 0.9999 on VDA-S maps).")
-@click.option("--decode-workers", type=int, default=2, show_default=True, help="Threads decoding the next window's images while the teacher runs (0: none).")
-@click.option("--labels-on", default="auto", show_default=True, type=click.Choice(["auto", "host", "device"]),
+@click.option("--decode-workers", type=click.IntRange(min=0), default=2, show_default=True, help="Threads decoding the next window's images while the teacher runs (0: none).")
+@click.option("--labels-on", default="auto", show_default=True, type=click.Choice(LABELS_ON),
               help="Where the per-instance labels are computed. host: numpy on the CPU. device: torch on the depth "
                    "teacher's device, where its depth and the segmenter's masks stay (only labels, features and "
                    "--save-depth maps are copied back). auto: device with --device cuda, else host. Both give the "
-                   "same labels to float rounding (1e-5).")
-@click.option("--profile", default="default", show_default=True, type=click.Choice(["default", "deptr-mot"]),
+                   "same labels to float rounding (1e-5). Default profile only.")
+@click.option("--profile", default="default", show_default=True, type=click.Choice(PROFILES),
               help="Whose conventions the supervision follows. default: labelgen's B/S windows stitched into one depth "
                    "per frame, official VDA preprocessing, masks cut to their box. deptr-mot: exactly what the DepTR-MOT "
                    "training code computes online, per training clip (see README, 'Profiles').")
@@ -339,7 +369,8 @@ def teachers() -> None:
                    "shard is current; by default their names, sizes and modification times decide.")
 @click.option("--wait", "wait_for_locks", is_flag=True,
               help="Wait for shards another labelgen run is writing (default: skip them with a message naming that run).")
-@click.option("--summary-json", type=click.Path(path_type=Path), help="Also write the run summary as JSON here.")
+@click.option("--summary-json", type=click.Path(dir_okay=False, path_type=Path), help="Also write the run summary as JSON here (checked before labelling starts).")
+@click.option("--allow-empty", is_flag=True, help="Accept a run with nothing to label (no gt, or filters that keep no box): exit 0 instead of 2.")
 @click.option("--shard", "shard", metavar="I/N",
               help="Label only task I's share of N (0-based: 0/N .. N-1/N cover every sequence once, balanced by frames), "
                    "for job arrays: Slurm --array=0-<N-1> with --shard $SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT.")
@@ -353,7 +384,7 @@ def teachers() -> None:
 @_filter_options
 def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, keep_overlaps, device,
         depth_compression, feature_compression, feature_dtype, decode_workers, labels_on, profile, clip_length, clip_interval, trainer_inputs,
-        feature_format, force, verify_images, wait_for_locks, summary_json, shard, executor, ray_address, workers,
+        feature_format, force, verify_images, wait_for_locks, summary_json, allow_empty, shard, executor, ray_address, workers,
         gpus_per_worker, seqmap, sequences, keep_ignored, classes, min_visibility, min_size, strict) -> None:
     """Write soft depth labels (and teacher features) for every sequence under ROOT.
 
@@ -367,8 +398,11 @@ def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, k
     """
     from labelgen.executors import parse_shard
     from labelgen.pipeline import RunConfig, run_dataset, summary_dict
+    from labelgen.profiles import all_profiles, check_options_read, get_profile
 
     shard = parse_shard(shard) if shard is not None else None
+    if summary_json is not None:
+        check_output_file(summary_json, "--summary-json", ".json")
     config = RunConfig(
         depth=depth,
         segmenter=segmenter,
@@ -387,11 +421,13 @@ def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, k
         trainer_inputs=tuple(_names(trainer_inputs) or ()),
         feature_format=feature_format,
     )
+    check_options_read(get_profile(profile), all_profiles(), config, _given(click.get_current_context()))
     summary = run_dataset(
         root, out_dir, config, device=device, seqmap=seqmap, sequences=_names(sequences),
         strict=strict, force=force, decode_workers=decode_workers, progress=sys.stderr.isatty() or log.isEnabledFor(logging.INFO),
         verify_images=verify_images, wait_for_locks=wait_for_locks, shard=shard, executor=executor,
         ray_address=ray_address, workers=workers, gpus_per_worker=gpus_per_worker, labels_on=labels_on,
+        allow_empty=allow_empty,
     )
     for result in summary.results:
         if result.status != "done":
@@ -399,7 +435,7 @@ def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, k
             click.secho(f"{result.status:<8} {result.name}: {result.reason}", fg=color)
     click.echo(
         f"sequences: {summary.count('done')} done, {summary.count('skipped')} skipped, {summary.count('failed')} failed; "
-        f"{summary.frames} frames, {summary.instances} instances, {summary.flagged} flagged -> {out_dir}"
+        f"{summary.frames} frames, {summary.instances} instances, {summary.flagged} flagged ({FLAGGED_MEANING}) -> {out_dir}"
     )
     for why, what in (
         ("config", "written with another configuration"),
@@ -410,7 +446,10 @@ def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, k
             verb = "replaced" if why == "config" else "redid"
             click.secho(f"{verb} {summary.replaced(why)} shard(s) {what} (see the log for each)", fg="yellow" if why == "config" else None)
     if summary_json:
-        summary_json.write_text(json.dumps(summary_dict(summary), indent=2))
+        from labelgen.atomic import atomic_write
+
+        with atomic_write(summary_json) as partial:
+            partial.write_text(json.dumps(summary_dict(summary), indent=2))
     if summary.count("failed"):
         sys.exit(1)
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from labelgen.labels import FLAG_EMPTY_MASK, FLAG_SEGMENTER_FALLBACK
+from labelgen.labels import count_flagged
 from labelgen.pipeline import RunConfig, run_dataset
 from labelgen.shard.reader import open_shard
 from labelgen.synthetic import make_demo_sequence, truth_labels
@@ -34,7 +34,7 @@ def label_errors(shard_path: Path, truth: dict[tuple[int, int], float], segmente
         inst = shard.instances
         keys = list(zip(inst["frame"].tolist(), inst["track_id"].tolist()))
         pred = inst["depth"].astype(np.float64)
-        flagged = int(np.count_nonzero(inst["flags"] & (FLAG_EMPTY_MASK | FLAG_SEGMENTER_FALLBACK)))
+        flagged = count_flagged(inst["flags"])
     have = np.array([k in truth for k in keys])
     ref = np.array([truth.get(k, np.nan) for k in keys])
     err = np.abs(pred[have] - ref[have])

@@ -67,7 +67,7 @@ import numpy as np
 
 from labelgen.errors import ConfigError
 from labelgen.labels import (
-    FLAG_EMPTY_MASK, FLAG_SEGMENTER_FALLBACK, InstanceLabels, NormSampler, compute_labels, norm_sample, resize_depth_regions,
+    InstanceLabels, NormSampler, compute_labels, count_flagged, norm_sample, resize_depth_regions,
     resize_depth_to_image,
 )
 from labelgen.mot import Sequence
@@ -116,7 +116,7 @@ class Totals:
     where the time went (``labelgen`` prints none of it; ``benchmarks/bench_overlap.py`` does)."""
 
     instances: int = 0
-    flagged: int = 0  # empty-mask or segmenter-fallback instances
+    flagged: int = 0  # labelgen.labels.count_flagged: empty-mask or segmenter-fallback instances
     norm: NormSampler = field(default_factory=NormSampler)  # each frame's norm_sample, bounded
     peak_windows: int = 0  # the most windows in flight at once (decoded, not yet segmented)
     # Per stage: seconds spent in the stage's function, wall clock and its thread's CPU; the
@@ -472,7 +472,7 @@ class _Stages:
         totals = self.totals
         totals.norm.add(labelled.sample)
         totals.instances += len(frame.boxes)
-        totals.flagged += int(np.count_nonzero(labelled.labels.flags & (FLAG_EMPTY_MASK | FLAG_SEGMENTER_FALLBACK)))
+        totals.flagged += count_flagged(labelled.labels.flags)
         if self.on_frame is not None:
             self.on_frame()
 

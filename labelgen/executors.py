@@ -152,7 +152,7 @@ def check_executor(executor: str, device: str, options: RayOptions) -> None:
         for name, value in (("--ray-address", options.address), ("--workers", options.workers),
                             ("--gpus-per-worker", options.gpus_per_worker)):
             if value is not None:
-                raise ConfigError(f"{name} needs --executor ray")
+                raise ConfigError(f"{name} is not read by --executor {executor}; it needs --executor ray")
         return
     if options.workers is not None and options.workers < 1:
         raise ConfigError(f"--workers {options.workers}: must be at least 1")

@@ -32,6 +32,15 @@ FLAG_EMPTY_MASK = 1 << 0  # no mask pixel left: label is the median depth over t
 FLAG_SEGMENTER_FALLBACK = 1 << 1  # the segmenter used its fallback (e.g. GrabCut -> ellipse)
 FLAG_CLIPPED = 1 << 2  # the gt box was clipped to the image
 FLAG_NAMES = {FLAG_EMPTY_MASK: "empty_mask", FLAG_SEGMENTER_FALLBACK: "segmenter_fallback", FLAG_CLIPPED: "clipped"}
+#: What "flagged" means everywhere (run summary, inspect, qa, demo): the label itself is doubtful,
+#: its mask was empty or the segmenter fell back. A clipped box is counted apart: its label is fine.
+FLAGGED = FLAG_EMPTY_MASK | FLAG_SEGMENTER_FALLBACK
+FLAGGED_MEANING = "empty mask or segmenter fallback"
+
+
+def count_flagged(flags: np.ndarray) -> int:
+    """Instances whose flags say their label is doubtful (:data:`FLAGGED`)."""
+    return int(np.count_nonzero(np.asarray(flags) & FLAGGED))
 
 NORM_PERCENTILES = (2.0, 98.0)
 

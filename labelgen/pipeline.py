@@ -12,7 +12,7 @@ import logging
 import os
 import tempfile
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import MISSING, asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -24,8 +24,9 @@ from labelgen.atomic import clean_up_dead_runs
 from labelgen.errors import ConfigError, LabelgenError, ShardError
 from labelgen.lock import ShardLock, ShardLocked, describe_holder, is_locked, lock_path
 from labelgen.mot import BoxFilter, Sequence, discover
-from labelgen.profiles import PROFILES
+from labelgen.profiles import all_profiles, check_options_read, get_profile
 from labelgen.profiles import deptr_mot
+from labelgen.profiles.default import LABELS_ON
 from labelgen.profiles.deptr_mot import DEFAULT_FEATURES, DEFAULT_INPUTS, PROFILE, DeptrSettings
 from labelgen.shard.hdf5 import open_hdf5
 from labelgen.shard.writer import COMPRESSIONS, FEATURE_DTYPES, ShardWriter
@@ -68,10 +69,19 @@ class RunConfig:
                 raise ConfigError(f"unknown compression {value!r}; choose from {', '.join(COMPRESSIONS)}")
         if self.feature_dtype not in FEATURE_DTYPES:
             raise ConfigError(f"unknown feature dtype {self.feature_dtype!r}; choose from {', '.join(FEATURE_DTYPES)}")
-        if self.profile not in PROFILES:
-            raise ConfigError(f"unknown profile {self.profile!r}; choose from {', '.join(PROFILES)}")
-        if self.profile == PROFILE:
-            self.deptr_settings()  # checks its options now, before any teacher loads
+        profile = get_profile(self.profile)
+        profile.check(self)  # its ranges, before any teacher loads
+        check_options_read(profile, all_profiles(), self, self.given())
+
+    def given(self) -> list[str]:
+        """The fields set to something other than their default (what a Python caller gave)."""
+        defaults = RunConfig.__dataclass_fields__
+        out = []
+        for name, f in defaults.items():
+            default = f.default_factory() if f.default_factory is not MISSING else f.default  # type: ignore[misc]
+            if getattr(self, name) != default:
+                out.append(name)
+        return out
 
     def deptr_settings(self) -> DeptrSettings:
         """The deptr-mot profile's settings; features default to those of layer_2..layer_4 the
@@ -315,9 +325,6 @@ def check_window(teacher: DepthTeacher, window: int, stride: int) -> tuple[int, 
     return window, stride, "cover"
 
 
-#: Where the per-instance labels are computed: ``host`` numpy on the CPU; ``device`` torch on the
-#: depth teacher's device (depth and masks stay there); ``auto`` device when that is CUDA.
-LABELS_ON = ("auto", "host", "device")
 
 
 def label_device(labels_on: str, teacher_device: str) -> str | None:
@@ -451,6 +458,7 @@ def run_dataset(
     workers: int | None = None,
     gpus_per_worker: float | None = None,
     labels_on: str = "auto",
+    allow_empty: bool = False,
 ) -> RunSummary:
     """Label every sequence under ``root`` into ``out_dir/<sequence>.h5``.
 
@@ -471,12 +479,21 @@ def run_dataset(
     arrays; ``executor="ray"`` labels them on Ray actors (``ray_address``, ``workers``,
     ``gpus_per_worker``). Both are described in :mod:`labelgen.executors`. ``labels_on`` is
     :func:`label_sequence`'s.
+
+    A run with nothing to label (every sequence without gt, or with no box left after the filters)
+    is a ConfigError saying why, unless ``allow_empty``. Options the profile does not read
+    (``labels_on`` under deptr-mot), a negative ``decode_workers`` and an output path that is a
+    folder where a shard goes are ConfigErrors before any teacher loads.
     """
     from tqdm.auto import tqdm
 
     from labelgen import executors
 
     label_device(labels_on, device)  # an unknown choice is refused before anything runs
+    if isinstance(decode_workers, bool) or not isinstance(decode_workers, int) or decode_workers < 0:
+        raise ConfigError(f"decode_workers (--decode-workers) {decode_workers!r}: must be a whole number >= 0 (0: no threads)")
+    given = [name for name, value, default in (("labels_on", labels_on, "auto"),) if value != default]
+    check_options_read(get_profile(config.profile), all_profiles(), config, given)
     ray_options = executors.RayOptions(ray_address, workers, gpus_per_worker)
     executors.check_executor(executor, device, ray_options)
     if shard is not None:
@@ -513,12 +530,19 @@ def run_dataset(
     for seq in seqs:
         for problem in seq.problems:
             log.warning("%s", problem)
+        for note in seq.notes:
+            log.info("%s: %s", seq.name, note)
         target = out_dir / shard_name(seq)
+        if target.exists() and not target.is_file():
+            raise ConfigError(f"{target}: is a folder (or another non-file) where the shard of {seq.path} goes; move it away")
         if not seq.has_gt:
             summary.results.append(SequenceResult(seq.name, "skipped", "no gt/gt.txt (test split?): labels need boxes"))
             continue
         if seq.rows_kept == 0:
-            summary.results.append(SequenceResult(seq.name, "skipped", "no gt boxes left after filtering"))
+            dropped = ", ".join(f"{n} {why}" for why, n in seq.drops.counts.items())
+            summary.results.append(SequenceResult(
+                seq.name, "skipped", f"no gt boxes left after filtering ({seq.rows_total} rows: {dropped or 'none'})"
+            ))
             continue
         if config.profile == PROFILE and not plan_training_clips(seq.num_frames, config.clip_length, config.clip_interval):
             summary.results.append(SequenceResult(
@@ -548,6 +572,9 @@ def run_dataset(
     for result in summary.results:
         if result.status == "skipped":
             log.info("skip %s: %s", result.name, result.reason)
+    # (a job-array task whose share is empty has no results: not an error)
+    if not allow_empty and not todo and summary.results and not any(r.status == "failed" or r.path is not None for r in summary.results):
+        raise ConfigError(_nothing_to_label(summary, config))
     for seq, _, state in todo:
         _log_redo(seq, state)
     if not todo:
@@ -688,6 +715,21 @@ def _select_shard(
         len(seqs) + len(unopened), sum(f for f, t in zip(frames, tasks) if t == index), sum(frames),
     )
     return mine, mine_unopened
+
+
+def _nothing_to_label(summary: RunSummary, config: RunConfig) -> str:
+    """Why a run has nothing to label, for its error."""
+    reasons: dict[str, int] = {}
+    for result in summary.results:
+        reasons[result.reason] = reasons.get(result.reason, 0) + 1
+    listed = "; ".join(f"{n} x {why}" if n > 1 else why for why, n in reasons.items()) or "no sequences"
+    active = config.box_filter.describe()
+    filters = [f"--classes {','.join(map(str, active['classes']))}"] if active["classes"] is not None else []
+    filters += [f"--min-visibility {active['min_visibility']:g}"] if active["min_visibility"] else []
+    filters += [f"--min-size {active['min_size']:g}"] if active["min_size"] else []
+    hint = f" (filters: {' '.join(filters)})" if filters else ""
+    return (f"nothing to label in {len(summary.results)} sequence(s){hint}: {listed}; "
+            "--allow-empty accepts a run that labels nothing")
 
 
 def _log_redo(seq: Sequence, state: ShardState) -> None:

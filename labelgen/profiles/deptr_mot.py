@@ -31,11 +31,9 @@ import re
 from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
-import torch
-import torch.nn.functional as F
 
 from labelgen.alignment import DEPTR_ALIGNMENT, loss_ready_for_input
 from labelgen.clips import last_clip_of_row, plan_training_clips
@@ -46,15 +44,20 @@ from labelgen.labels import (
     FLAG_SEGMENTER_FALLBACK,
     QUANTILES,
     InstanceLabels,
+    count_flagged,
     median_of_sorted,
     NormSampler,
     norm_sample,
     quantiles_of_sorted,
 )
 from labelgen.mot import Sequence as MotSequence
+from labelgen.profiles.base import Profile
 from labelgen.shard.writer import ShardWriter
 from labelgen.windows import FrameCache
 from teachers.base import DepthTeacher, MaskSet, SegmentRequest, Segmenter, TrainerClip
+
+if TYPE_CHECKING:
+    from labelgen.pipeline import RunConfig
 
 PROFILE = "deptr-mot"
 DEFAULT_INPUTS = ("480x2048", "native")
@@ -62,6 +65,23 @@ DEFAULT_FEATURES = ("layer_2", "layer_3", "layer_4")
 FEATURE_FORMATS = ("loss-ready", "raw", "both")
 TARGET_EPS = 1e-6  # the authors' denominator guard
 _SIZE = re.compile(r"^(\d+)x(\d+)$")
+#: The largest trainer input: each side, and the pixels of a frame (a 4-frame clip at 16.8 MP is
+#: already ~0.8 GB of float32 input before the teacher runs).
+MAX_INPUT_SIDE = 8192
+MAX_INPUT_PIXELS = 4096 * 4096
+
+
+class DeptrMotProfile(Profile):
+    name = PROFILE
+    summary = "exactly what the DepTR-MOT training code computes online, per training clip"
+    reads = frozenset({"clip_length", "clip_interval", "trainer_inputs", "feature_format"})
+    why_not = "it runs one teacher call per training clip of --clip-length frames --clip-interval apart"
+
+    def check(self, config: "RunConfig") -> None:
+        config.deptr_settings()  # checks its options now, before any teacher loads
+
+    def stored_features(self, config: "RunConfig") -> tuple[str, ...]:
+        return config.deptr_settings().features
 
 
 @dataclass(frozen=True)
@@ -82,6 +102,13 @@ def check_input_name(name: str) -> str:
     match = _SIZE.match(name)
     if name != "native" and (match is None or min(int(match[1]), int(match[2])) < 1):
         raise ConfigError(f"trainer input {name!r}: expected HxW in pixels (e.g. 480x2048) or 'native'")
+    if match is not None:
+        height, width = int(match[1]), int(match[2])
+        if max(height, width) > MAX_INPUT_SIDE or height * width > MAX_INPUT_PIXELS:
+            raise ConfigError(
+                f"trainer input {name!r} is too large: at most {MAX_INPUT_SIDE} pixels a side and "
+                f"{MAX_INPUT_PIXELS / 1e6:.1f} MP (the authors train at 480x2048 and native 1080x1920)"
+            )
     return name
 
 
@@ -97,6 +124,9 @@ def resolve_input(name: str, image_size: tuple[int, int]) -> TrainerInput:
 def trainer_frames(images: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
     """(T, H, W, 3) uint8 RGB -> (T, 3, h, w) float32 in [0, 1] at ``hw``: value / 255, then the
     collate's bilinear resize (``align_corners=False``, no antialias) if the size differs."""
+    import torch
+    import torch.nn.functional as F
+
     tensor = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float().div(255)
     if tuple(tensor.shape[-2:]) != tuple(hw):
         tensor = F.interpolate(tensor, size=hw, mode="bilinear", align_corners=False)
@@ -318,7 +348,7 @@ def label_sequence(
                     group.add_mask_area(next_row, masks.area)
                 writer.add_frame(frame.frame, str(frame.image_path.relative_to(seq.path)), frame.boxes, labels)
                 instances += len(frame.boxes)
-                flagged += int(np.count_nonzero(labels.flags & (FLAG_EMPTY_MASK | FLAG_SEGMENTER_FALLBACK)))
+                flagged += count_flagged(labels.flags)
                 done_rows.discard(next_row)
                 next_row += 1
                 if on_frame is not None:
@@ -365,6 +395,8 @@ def _segment(segmenter: Segmenter, seq: MotSequence, row: int, frame01: np.ndarr
 def _write_feature(group, feature_format: str, name: str, row: int, data: np.ndarray, stride: float, hw: tuple[int, int]) -> None:
     """Store frame ``row``'s map ``name`` (C, h, w): raw, loss-ready (resampled for the alignment
     loss at trainer input ``hw``, in float32 before the float16 cast), or both."""
+    import torch
+
     if feature_format in ("raw", "both"):
         group.add_feature(row, name, data, stride)
     if feature_format in ("loss-ready", "both"):

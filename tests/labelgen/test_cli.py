@@ -43,7 +43,7 @@ def test_datasets_json(runner, mot17_mini):
 def test_strict_fails_with_a_located_message(runner, mot17_mini):
     res = runner.invoke(main, ["datasets", str(mot17_mini), "--strict"])
     assert res.exit_code == 2
-    assert "seqinfo.ini: seqLength=600 but only 4 images" in res.output
+    assert "seqinfo.ini:5: seqLength=600 but only 4 images" in res.output
     assert "Traceback" not in res.output
 
 

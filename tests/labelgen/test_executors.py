@@ -149,9 +149,9 @@ def test_run_dataset_shards_label_every_sequence_once(tmp_path):
 
 @pytest.mark.parametrize("executor, device, options, message", [
     ("spark", "cpu", RayOptions(), "--executor spark: choose from local, ray"),
-    ("local", "cpu", RayOptions(workers=2), "--workers needs --executor ray"),
-    ("local", "cpu", RayOptions(address="auto"), "--ray-address needs --executor ray"),
-    ("local", "cuda", RayOptions(gpus_per_worker=1), "--gpus-per-worker needs --executor ray"),
+    ("local", "cpu", RayOptions(workers=2), "--workers is not read by --executor local; it needs --executor ray"),
+    ("local", "cpu", RayOptions(address="auto"), "--ray-address is not read by --executor local; it needs --executor ray"),
+    ("local", "cuda", RayOptions(gpus_per_worker=1), "--gpus-per-worker is not read by --executor local; it needs --executor ray"),
     ("ray", "cpu", RayOptions(gpus_per_worker=1), "--gpus-per-worker needs --device cuda"),
     ("ray", "cuda", RayOptions(gpus_per_worker=0), "must be more than 0"),
     ("ray", "cpu", RayOptions(workers=0), "--workers 0: must be at least 1"),

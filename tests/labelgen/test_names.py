@@ -128,4 +128,4 @@ def test_flag_bits_are_named_only_in_labels():
 @pytest.mark.parametrize("module", ["shard/validate.py", "demo.py", "qa/metrics.py"])
 def test_flag_readers_import_the_labels_constants(module):
     source = (PACKAGE / module).read_text()
-    assert re.search(r"^from labelgen\.labels import .*\bFLAG_", source, re.MULTILINE), module
+    assert re.search(r"^from labelgen\.labels import .*\b(FLAG_|FLAGGED|count_flagged)", source, re.MULTILINE), module
