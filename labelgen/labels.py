@@ -334,6 +334,15 @@ class NormSampler:
         """:func:`norm_constants` of the pool."""
         return norm_constants(self.samples)
 
+    def value_range(self) -> dict[str, float]:
+        """The root attributes ``teacher_depth_min`` / ``teacher_depth_max``: the smallest and largest
+        finite teacher depth of the pool (NaN if none), before any widening: equal when the teacher's
+        depth is constant (0 and 0 for a checkpoint that outputs nothing)."""
+        pooled = np.concatenate(self.samples) if self.samples else np.zeros(0, np.float32)
+        finite = pooled[np.isfinite(pooled)]
+        low, high = (float(finite.min()), float(finite.max())) if finite.size else (float("nan"), float("nan"))
+        return {"teacher_depth_min": low, "teacher_depth_max": high}
+
 
 def norm_constants(samples: list[np.ndarray]) -> tuple[float, float]:
     """Robust (low, high) = percentiles NORM_PERCENTILES of the pooled samples (NaN if none).

@@ -426,7 +426,7 @@ def label_sequence(
                     "window_scale": np.asarray(job.stitcher.scales, np.float64),
                     "window_shift": np.asarray(job.stitcher.shifts, np.float64),
                     "label_device": job.label_device or "host",
-                },
+                } | totals.norm.value_range(),
                 depth_teacher.kind,
                 totals.norm.constants(),
             )

@@ -364,7 +364,7 @@ def label_sequence(
                 "feature_format": settings.feature_format,
                 "window_scale": np.zeros(0, np.float64),
                 "window_shift": np.zeros(0, np.float64),
-            },
+            } | samples.value_range(),
             depth_teacher.kind,
             samples.constants(),
         )

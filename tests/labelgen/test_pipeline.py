@@ -145,10 +145,17 @@ def test_test_split_without_gt_is_skipped_with_a_message(tmp_path):
     test_dir.parent.mkdir(parents=True)
     seq_dir.rename(test_dir)
     (test_dir / "gt" / "gt.txt").unlink()
-    summary = run_dataset(tmp_path / "data", tmp_path / "out", RunConfig(depth="file", segmenter="box"), progress=False)
+    config = RunConfig(depth="file", segmenter="box")
+    with pytest.raises(ConfigError) as err:  # a run that labels nothing is an error ...
+        run_dataset(tmp_path / "data", tmp_path / "out", config, progress=False)
+    assert str(err.value) == (
+        "nothing to label in 1 sequence(s): no gt/gt.txt (test split?): labels need boxes; --allow-empty accepts a "
+        "run that labels nothing"
+    )
+    summary = run_dataset(tmp_path / "data", tmp_path / "out", config, progress=False, allow_empty=True)  # ... unless asked
     assert summary.results[0].status == "skipped"
     assert "no gt" in summary.results[0].reason
-    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+    assert not (tmp_path / "out").exists() or not any(p.suffix == ".h5" for p in (tmp_path / "out").iterdir())
 
 
 def test_mot17_mini_with_stand_ins(mot17_mini, tmp_path):

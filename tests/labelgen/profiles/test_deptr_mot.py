@@ -98,7 +98,9 @@ def test_stand_ins_on_mot17_mini_write_valid_v2(mot17_mini: Path, tmp_path: Path
 
 def test_too_short_sequences_are_skipped(demo_root: Path, tmp_path: Path) -> None:
     config = RunConfig(depth="file", segmenter="file", profile="deptr-mot", clip_length=6, clip_interval=2, trainer_inputs=("native",))
-    summary = run_dataset(demo_root, tmp_path, config, progress=False)
+    with pytest.raises(ConfigError, match="nothing to label in 1 sequence"):
+        run_dataset(demo_root, tmp_path, config, progress=False)
+    summary = run_dataset(demo_root, tmp_path, config, progress=False, allow_empty=True)
     assert [r.status for r in summary.results] == ["skipped"]
     assert "hold no clip of 6 frames 2 apart" in summary.results[0].reason
 

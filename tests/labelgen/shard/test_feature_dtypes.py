@@ -393,18 +393,14 @@ def test_an_unknown_feature_dtype_is_refused_everywhere(tmp_path, demo_root):
     assert result.exit_code == 2 and "'int4' is not one of 'float16', 'float32', 'bfloat16', 'int8'" in result.output
 
 
-def test_the_cli_option_on_the_demo_with_the_file_depth_teacher(tmp_path, demo_root):
-    """``--depth file`` has no features: the shard is the same labels-only shard, with the option
-    in its configuration (a rerun with another dtype redoes it)."""
-    hashes = {}
-    for dtype in ("int8", "bfloat16"):
-        out = tmp_path / dtype
-        result = CliRunner().invoke(main, ["run", str(demo_root), "--out", str(out), "--depth", "file",
-                                           "--segmenter", "box", "--feature-dtype", dtype])
-        assert result.exit_code == 0, result.output
-        (path,) = out.glob("*.h5")
-        assert validate_shard(path) == []
-        with open_shard(path) as shard:
-            assert shard.feature_names == [] and "features_scale" not in shard.h5
-            hashes[dtype] = shard.attrs["config_hash"]
-    assert hashes["int8"] != hashes["bfloat16"]
+def test_the_cli_option_without_features_is_refused_not_ignored(tmp_path, demo_root):
+    """``--depth file`` has no features: a feature dtype would be stored nowhere, so it is an error
+    naming the option before anything runs, not a silently ignored option."""
+    out = tmp_path / "out"
+    result = CliRunner().invoke(main, ["run", str(demo_root), "--out", str(out), "--depth", "file",
+                                       "--segmenter", "box", "--feature-dtype", "int8"])
+    assert result.exit_code == 2, result.output
+    assert result.output.strip().splitlines()[-1] == (
+        "error: feature_dtype (--feature-dtype) is not read: this run stores no feature maps (--features names them)"
+    )
+    assert not out.exists() or not list(out.glob("*.h5"))
