@@ -22,6 +22,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterable, Iterator
 
+from labelgen.errors import ConfigError
+
 log = logging.getLogger("labelgen")
 
 #: errno values meaning "the output storage cannot take more": what a user sees for each.
@@ -156,6 +158,20 @@ def atomic_write(path: str | Path) -> Iterator[Path]:
 #: :func:`remove_own_partials` deletes what is left of them on the way out.
 _own_partials: set[Path] = set()
 _own_lock = threading.Lock()
+
+
+def check_output_file(path: Path, option: str, suffix: str) -> None:
+    """A ConfigError, before any work, unless ``path`` can be written as a ``suffix`` file: it must end
+    in ``suffix`` (whose format it will hold), not be a folder, and its folder must exist and be writable."""
+    if path.suffix.lower() != suffix:
+        raise ConfigError(f"{option} {path}: the file is written as {suffix[1:].upper()}; give a name ending in {suffix}")
+    if path.is_dir():
+        raise ConfigError(f"{option} {path}: is a folder, not a file")
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise ConfigError(f"{option} {path}: its folder {folder} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ConfigError(f"{option} {path}: cannot write in its folder {folder}")
 
 
 def track_partial(path: Path) -> None:

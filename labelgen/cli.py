@@ -11,7 +11,7 @@ from pathlib import Path
 import click
 
 from labelgen import __version__
-from labelgen.cli_consume import export_coco_command, preview_command, qa_command
+from labelgen.cli_consume import export_coco_command, preview_command, qa_command, shard_paths
 from labelgen.errors import LabelgenError
 from labelgen.labels import FLAGGED_MEANING
 from labelgen.profiles import PROFILES
@@ -173,22 +173,6 @@ def _given(ctx: click.Context) -> list[str]:
 
     given = (ParameterSource.COMMANDLINE, ParameterSource.ENVIRONMENT)
     return [p.name for p in ctx.command.params if p.name and ctx.get_parameter_source(p.name) in given]
-
-
-def check_output_file(path: Path, option: str, suffix: str) -> None:
-    """A ConfigError, before any work, unless ``path`` can be written as a ``suffix`` file: it must end
-    in ``suffix`` (whose format it will hold), not be a folder, and its folder must exist and be writable."""
-    from labelgen.errors import ConfigError
-
-    if path.suffix.lower() != suffix:
-        raise ConfigError(f"{option} {path}: the file is written as {suffix[1:].upper()}; give a name ending in {suffix}")
-    if path.is_dir():
-        raise ConfigError(f"{option} {path}: is a folder, not a file")
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise ConfigError(f"{option} {path}: its folder {folder} does not exist")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise ConfigError(f"{option} {path}: cannot write in its folder {folder}")
 
 
 def _names(text: str | None) -> list[str] | None:
@@ -402,6 +386,8 @@ def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, k
 
     shard = parse_shard(shard) if shard is not None else None
     if summary_json is not None:
+        from labelgen.atomic import check_output_file
+
         check_output_file(summary_json, "--summary-json", ".json")
     config = RunConfig(
         depth=depth,
@@ -531,7 +517,8 @@ def inspect(shard: Path) -> None:
               help="Also read every chunk of every dataset (checksum / gzip corruption) and check value "
                    "ranges and cross-dataset consistency (slower: reads the whole file).")
 def validate(shards: tuple[Path, ...], deep: bool) -> None:
-    """Check each SHARD against its schema (schemas/shard_v<N>.json); exit 1 if any is invalid.
+    """Check each SHARD (a file, or a folder standing for its *.h5 files) against its schema
+    (schemas/shard_v<N>.json); exit 1 if any is invalid.
 
     Default: structure, attributes, offsets and the instance tables' invariants (a NaN
     normalisation with finite labels is an error). --deep adds every chunk of every dataset and
@@ -539,7 +526,7 @@ def validate(shards: tuple[Path, ...], deep: bool) -> None:
     from labelgen.shard.validate import validate_shard
 
     bad = 0
-    for shard in shards:
+    for shard in shard_paths(shards):
         errors = validate_shard(shard, deep=deep) if shard.exists() else ["no such file"]
         if errors:
             bad += 1

@@ -14,7 +14,7 @@ from labelgen.atomic import atomic_write
 from labelgen.errors import ShardError
 
 
-def _shard_paths(inputs: tuple[Path, ...]) -> list[Path]:
+def shard_paths(inputs: tuple[Path, ...]) -> list[Path]:
     """Shard files, a folder standing for the ``*.h5`` files in it (sorted)."""
     paths: list[Path] = []
     for item in inputs:
@@ -55,7 +55,10 @@ def _check_boxes(shard, row: int) -> None:
 @click.argument("shards", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
 @click.option("--out", "out_file", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="COCO JSON file to write (written to a temp file, then renamed).")
-def export_coco_command(shards: tuple[Path, ...], out_file: Path) -> None:
+@click.option("--image-root", type=click.Path(path_type=Path), default=None,
+              help="Split folder containing <sequence>/ that the file names are relative to, checked to hold every "
+                   "image (default: each shard's recorded source folder's parent).")
+def export_coco_command(shards: tuple[Path, ...], out_file: Path, image_root: Path | None) -> None:
     """Export SHARDS (files or folders of *.h5) as one COCO-with-depth JSON file.
 
     Images are named <sequence>/<image path in the sequence>, relative to the split folder;
@@ -64,9 +67,14 @@ def export_coco_command(shards: tuple[Path, ...], out_file: Path) -> None:
     holds no null). info.sequences gives each sequence's depth_kind and profile; info.depth_kind
     and info.profile are the shared value or "mixed" (explained in info.notes).
     """
+    from labelgen.atomic import check_output_file
     from labelgen.export import export_coco
 
-    coco = export_coco(_shard_paths(shards), out_file)
+    check_output_file(out_file, "--out", ".json")
+    coco = export_coco(shard_paths(shards), out_file, image_root)
+    for note in coco["info"]["notes"]:
+        if "file names not checked" in note:
+            click.secho(f"warning: {note}", fg="yellow", err=True)
     click.echo(
         f"wrote {out_file}: {len(coco['images'])} images, {len(coco['annotations'])} annotations, "
         f"{len(coco['categories'])} categories from {len(coco['info']['sequences'])} sequences"
@@ -84,9 +92,11 @@ def export_coco_command(shards: tuple[Path, ...], out_file: Path) -> None:
 @click.option("--dpi", type=click.IntRange(min=10), default=100, show_default=True, help="Pixels per inch.")
 def preview_command(shard: Path, frame: int | None, out_file: Path, image_root: Path | None, dpi: int) -> None:
     """Draw one frame of SHARD (boxes coloured by soft depth, depth map beside) to a PNG."""
+    from labelgen.atomic import check_output_file
     from labelgen.plotting import plot_frame
     from labelgen.shard.reader import open_shard
 
+    check_output_file(out_file, "--out", ".png")
     with open_shard(shard) as sh:
         if frame is None:
             row = 0

@@ -6,8 +6,12 @@ that reads ``depth`` from every annotation (the DepTR-MOT trainer builds its dat
 always gets a number; validity is carried by explicit boolean fields instead.
 
 * ``images``: ``id`` (1-based, in shard then frame order), ``file_name`` =
-  ``<sequence>/<frames.image>`` (e.g. ``MOT17-02-FRCNN/img1/000001.jpg``, relative to the
-  split folder), ``width``, ``height`` (pixels), ``frame`` (gt frame number), ``sequence``.
+  ``<sequence folder>/<frames.image>`` (e.g. ``MOT17-02-FRCNN/img1/000001.jpg``, relative to the
+  split folder: the folder named by the shard's ``source``, whatever its seqinfo.ini says),
+  ``width``, ``height`` (pixels), ``frame`` (gt frame number), ``sequence``. Every ``file_name``
+  is checked to exist under the image root (``image_root``, else each shard's source's parent
+  folder); one that does not is an error naming it. Without an image root on this machine (the
+  shards were moved) the names are not checked, and ``info.notes`` says so.
 * ``annotations``: ``id``, ``image_id``, ``bbox`` (x, y, w, h pixels), ``area`` (w * h),
   ``iscrowd`` 0, ``category_id`` (the gt class), ``track_id``, ``visibility``, ``flags`` (bit
   flags of the shard), and
@@ -68,8 +72,34 @@ def _valid_values(values: np.ndarray) -> tuple[list[float], list[bool]]:
     return np.where(valid, values, INVALID_DEPTH).tolist(), valid.tolist()
 
 
-def coco_dict(shard_paths: Iterable[str | Path]) -> dict[str, Any]:
-    """The COCO-with-depth dictionary of ``shard_paths`` (see the module docstring)."""
+def sequence_folder(shard: Shard) -> str:
+    """The name of the folder the shard's images are in: its ``source``'s (the folder labelled),
+    else its ``sequence`` attribute."""
+    source = shard.attrs.get("source")
+    return Path(str(source)).name if source else shard.sequence
+
+
+def _check_file_names(shard: Shard, folder: str, image_root: Path | None, notes: list[str]) -> None:
+    """A ConfigError naming the first image of ``shard`` missing under the image root (``image_root``,
+    else the parent of the shard's source folder); a note when there is no image root to check."""
+    source = shard.attrs.get("source")
+    root = Path(image_root) if image_root is not None else (Path(str(source)).parent if source else None)
+    if root is None or not root.is_dir():
+        notes.append(f"{shard.path}: file names not checked: no image root (pass --image-root, the folder "
+                     f"containing {folder}/)")
+        return
+    names = [str(n) for n in shard.frames["image"]]
+    missing = [n for n in names if not (root / folder / n).is_file()]
+    if missing:
+        raise ConfigError(
+            f"{shard.path}: {len(missing)} of {len(names)} images are not under {root}: first "
+            f"{root / folder / missing[0]}; pass --image-root, the folder containing {folder}/"
+        )
+
+
+def coco_dict(shard_paths: Iterable[str | Path], image_root: str | Path | None = None) -> dict[str, Any]:
+    """The COCO-with-depth dictionary of ``shard_paths`` (see the module docstring); ``image_root``
+    is the split folder the ``file_name``s are relative to (checked)."""
     images: list[dict[str, Any]] = []
     annotations: list[dict[str, Any]] = []
     classes: set[int] = set()
@@ -77,16 +107,20 @@ def coco_dict(shard_paths: Iterable[str | Path]) -> dict[str, Any]:
     paths = [Path(p) for p in shard_paths]
     if not paths:
         raise ConfigError("export-coco needs at least one shard")
+    if image_root is not None and not Path(image_root).is_dir():
+        raise ConfigError(f"--image-root {image_root}: no such folder")
+    notes: list[str] = []
+    folders: dict[str, Path] = {}
     for path in paths:
         with open_shard(path) as shard:  # checked: a broken shard is one ShardError naming it
-            if shard.sequence in sequences:
-                raise ConfigError(
-                    f"{path}: sequence {shard.sequence} is also in {sequences[shard.sequence]['shard']}; "
-                    "file names would collide"
-                )
+            folder = sequence_folder(shard)
+            if shard.sequence in sequences or folder in folders:
+                other = sequences[shard.sequence]["shard"] if shard.sequence in sequences else folders[folder]
+                raise ConfigError(f"{path}: sequence {folder} is also in {other}; file names would collide")
+            folders[folder] = path
+            _check_file_names(shard, folder, image_root, notes)
             sequences[shard.sequence] = _sequence_info(shard)
-            _add_shard(shard, images, annotations, classes)
-    notes: list[str] = []
+            _add_shard(shard, folder, images, annotations, classes)
     info: dict[str, Any] = {
         "description": "labelgen COCO-with-depth export",
         "depth_kind": _agreed(sequences, "depth_kind", "depth kinds", notes,
@@ -146,7 +180,7 @@ def _sequence_info(shard: Shard) -> dict[str, Any]:
     return out
 
 
-def _add_shard(shard: Shard, images: list[dict], annotations: list[dict], classes: set[int]) -> None:
+def _add_shard(shard: Shard, folder: str, images: list[dict], annotations: list[dict], classes: set[int]) -> None:
     width, height = shard_image_size(shard.attrs, shard.path)
     frames = shard.frames
     inst = shard.instances
@@ -169,7 +203,7 @@ def _add_shard(shard: Shard, images: list[dict], annotations: list[dict], classe
         image_id = len(images) + 1
         images.append({
             "id": image_id,
-            "file_name": f"{shard.sequence}/{frames['image'][row]}",
+            "file_name": f"{folder}/{frames['image'][row]}",
             "width": width,
             "height": height,
             "frame": int(frames["frame"][row]),
@@ -206,8 +240,8 @@ def write_json_atomic(data: Any, out_file: str | Path) -> Path:
     return out
 
 
-def export_coco(shard_paths: Iterable[str | Path], out_file: str | Path) -> dict[str, Any]:
+def export_coco(shard_paths: Iterable[str | Path], out_file: str | Path, image_root: str | Path | None = None) -> dict[str, Any]:
     """Write the COCO-with-depth file of ``shard_paths`` to ``out_file``; returns the dictionary."""
-    coco = coco_dict(shard_paths)
+    coco = coco_dict(shard_paths, image_root)
     write_json_atomic(coco, out_file)
     return coco

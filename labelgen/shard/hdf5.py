@@ -2,19 +2,43 @@
 
 from __future__ import annotations
 
+import os
+import re
 from pathlib import Path
 
 import h5py
 
 from labelgen.errors import ShardError
 
+HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
+def _why(path: Path, exc: OSError) -> str:
+    """A one-line reason for an HDF5 open failure, without HDF5's multi-line internals."""
+    if not path.exists():
+        return "no such file"
+    if path.is_dir():
+        return "is a folder, not a shard file"
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(8)
+    except OSError as err:
+        return f"cannot read it: {err.strerror or err}"
+    if not head:
+        return "empty file (0 bytes)"
+    if head != HDF5_SIGNATURE:
+        return "not an HDF5 file (no HDF5 signature at its start)"
+    detail = re.sub(r"\s+", " ", str(exc)).strip()
+    detail = re.sub(r"\(file read failed: .*\)", "", detail).strip()
+    return f"corrupt or truncated HDF5 file ({detail[:160]})"
+
 
 def open_hdf5(path: str | Path, mode: str = "r") -> h5py.File:
     """``h5py.File(path, mode)``, or a :class:`ShardError` naming ``path`` ("<path>: cannot open
-    as HDF5: <why>") when it is missing, a folder, not HDF5 or truncated. Every place that opens
-    an existing shard goes through here (the reader, ``validate``, the pipeline's up-to-date check);
-    the writer creates its files itself."""
+    as HDF5: <why>", one line) when it is missing, a folder, not HDF5 or truncated. Every place
+    that opens an existing shard goes through here (the reader, ``validate``, the pipeline's
+    up-to-date check); the writer creates its files itself."""
     try:
         return h5py.File(path, mode)
     except OSError as exc:  # FileNotFoundError, IsADirectoryError, not HDF5, truncated
-        raise ShardError(f"{path}: cannot open as HDF5: {exc}") from None
+        raise ShardError(f"{path}: cannot open as HDF5: {_why(Path(os.fspath(path)), exc)}") from None

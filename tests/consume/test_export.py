@@ -219,3 +219,37 @@ def test_mixed_depth_kinds_noted(shard_set, tmp_path):
     assert "metric: SEQ-A" in notes[0] and "relative_disparity: SEQ-D" in notes[0]
     assert "not comparable" in notes[0]
     check_round_trip(coco, [shard_set.shards[0], disparity])
+
+
+def test_file_names_follow_the_folder_and_are_checked_under_the_image_root(mot17_mini, tmp_path):
+    """A folder renamed from its seqinfo name: file names still exist under the split folder."""
+    import shutil
+
+    from labelgen.pipeline import RunConfig, run_dataset
+
+    split = tmp_path / "data" / "train"
+    shutil.copytree(mot17_mini / "train" / "MOT17-02-FRCNN", split / "MOT17-02")
+    config = RunConfig(depth="groundplane", segmenter="ellipse", window=2, stride=1)
+    path = run_dataset(split, tmp_path / "shards", config, progress=False).results[0].path
+    assert path.name == "MOT17-02.h5"
+    coco = coco_dict([path])
+    assert coco["images"][0]["file_name"] == "MOT17-02/img1/000001.jpg"
+    assert all((split / im["file_name"]).is_file() for im in coco["images"])
+    assert coco_dict([path], image_root=split)["images"] == coco["images"]
+    with pytest.raises(ConfigError) as err:  # a root that does not hold the images
+        coco_dict([path], image_root=tmp_path)
+    assert str(err.value) == (
+        f"{path}: 4 of 4 images are not under {tmp_path}: first {tmp_path / 'MOT17-02' / 'img1' / '000001.jpg'}; "
+        "pass --image-root, the folder containing MOT17-02/"
+    )
+    shutil.rmtree(split)  # shards moved away from their images: exported, not checked, and said so
+    coco = coco_dict([path])
+    assert any("file names not checked" in note for note in coco["info"]["notes"])
+    result = CliRunner().invoke(main, ["export-coco", str(path), "--out", str(tmp_path / "c.json")])
+    assert result.exit_code == 0 and "warning: " in result.output and "file names not checked" in result.output
+
+
+def test_cli_export_coco_out_must_be_json(shard_set, tmp_path):
+    result = CliRunner().invoke(main, ["export-coco", str(shard_set.shards[0]), "--out", str(tmp_path / "c.h5")])
+    assert result.exit_code == 2
+    assert f"error: --out {tmp_path / 'c.h5'}: the file is written as JSON; give a name ending in .json" in result.output

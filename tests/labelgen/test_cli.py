@@ -134,3 +134,24 @@ def test_a_reader_that_goes_away_stops_the_output_quietly():
     stderr = proc.stderr.read()
     assert proc.wait(timeout=60) == 141, stderr  # 128 + SIGPIPE, as git
     assert "error" not in stderr and "Traceback" not in stderr and "Exception ignored" not in stderr, stderr
+
+
+def test_python_m_labelgen_is_the_command(tmp_path):
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-m", "labelgen", "datasets", "--help"], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith("Usage: labelgen datasets [OPTIONS] ROOT")
+    res = subprocess.run([sys.executable, "-m", "labelgen", "inspect", str(tmp_path)], capture_output=True, text=True)
+    assert res.returncode == 2 and res.stderr.strip() == f"error: {tmp_path}: cannot open as HDF5: is a folder, not a shard file"
+
+
+def test_validate_takes_a_folder_of_shards(runner, demo_root, tmp_path):
+    out = tmp_path / "shards"
+    assert runner.invoke(main, ["run", str(demo_root), "--out", str(out), "--depth", "file", "--segmenter", "box"]).exit_code == 0
+    res = runner.invoke(main, ["validate", str(out)])
+    assert res.exit_code == 0 and res.output.strip() == f"ok      {out / 'DEMO-01.h5'}"
+    res = runner.invoke(main, ["preview", str(out / "DEMO-01.h5"), "--out", str(tmp_path / "frame.jpg")])
+    assert res.exit_code == 2
+    assert f"error: --out {tmp_path / 'frame.jpg'}: the file is written as PNG; give a name ending in .png" in res.output

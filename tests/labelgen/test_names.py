@@ -49,11 +49,22 @@ BAD_FILES = {
 }
 
 
+WHY = {
+    "missing": "no such file",
+    "not-hdf5": "not an HDF5 file (no HDF5 signature at its start)",
+    "truncated": "corrupt or truncated HDF5 file (",
+    "folder": "is a folder, not a shard file",
+}
+
+
 @pytest.mark.parametrize("kind", list(BAD_FILES))
-def test_open_hdf5_names_the_file(tmp_path, kind):
+def test_open_hdf5_names_the_file_in_one_line_without_hdf5_internals(tmp_path, kind):
     path = BAD_FILES[kind](tmp_path)
-    with pytest.raises(ShardError, match=re.escape(f"{path}: cannot open as HDF5: ")):
+    with pytest.raises(ShardError) as err:
         open_hdf5(path)
+    message = str(err.value)
+    assert message.startswith(f"{path}: cannot open as HDF5: {WHY[kind]}")
+    assert "\n" not in message and "file read failed" not in message and "buf = " not in message
 
 
 def test_open_hdf5_opens_a_good_file(tmp_path):

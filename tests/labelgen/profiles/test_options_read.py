@@ -1,0 +1,120 @@
+"""One rule for every option: an option the chosen profile (or executor) does not read is an error
+naming it and what reads it, from the command line and from Python alike, before anything runs."""
+
+from __future__ import annotations
+
+import pytest
+from click.testing import CliRunner
+
+from labelgen.cli import main
+from labelgen.errors import ConfigError
+from labelgen.pipeline import RunConfig, run_dataset
+from labelgen.profiles import PROFILES, get_profile
+from labelgen.profiles.base import OPTION_FLAGS
+
+DEFAULT_ONLY = "is not read by --profile deptr-mot (it runs one teacher call per training clip of --clip-length frames --clip-interval apart); it is read by --profile default"
+DEPTR_ONLY = "is not read by --profile default (it runs labelgen's windows of --window frames every --stride, stitched into one depth per frame); it is read by --profile deptr-mot"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--profile", "deptr-mot", "--window", "16"], f"window (--window) {DEFAULT_ONLY}"),
+    (["--profile", "deptr-mot", "--stride", "2"], f"stride (--stride) {DEFAULT_ONLY}"),
+    (["--profile", "deptr-mot", "--keep-overlaps"], f"keep_overlaps (--keep-overlaps) {DEFAULT_ONLY}"),
+    (["--profile", "deptr-mot", "--labels-on", "host"], f"labels_on (--labels-on) {DEFAULT_ONLY}"),
+    # the value given equals the default: still given, still refused
+    (["--profile", "deptr-mot", "--window", "8"], f"window (--window) {DEFAULT_ONLY}"),
+    (["--clip-length", "3"], f"clip_length (--clip-length) {DEPTR_ONLY}"),
+    (["--clip-interval", "2"], f"clip_interval (--clip-interval) {DEPTR_ONLY}"),
+    (["--trainer-input", "native"], f"trainer_inputs (--trainer-input) {DEPTR_ONLY}"),
+    (["--feature-format", "raw"], f"feature_format (--feature-format) {DEPTR_ONLY}"),
+    (["--depth-compression", "lzf"], "depth_compression (--depth-compression) is not read without --save-depth: no depth maps are stored"),
+    (["--feature-compression", "gzip"], "feature_compression (--feature-compression) is not read: this run stores no feature maps (--features names them)"),
+    (["--workers", "2"], "--workers is not read by --executor local; it needs --executor ray"),
+    (["--ray-address", "auto"], "--ray-address is not read by --executor local; it needs --executor ray"),
+])
+def test_the_cli_refuses_an_option_nothing_reads(demo_root, tmp_path, args, message):
+    out = tmp_path / "out"
+    res = CliRunner().invoke(main, ["run", str(demo_root), "--out", str(out), "--depth", "file", "--segmenter", "box", *args])
+    assert res.exit_code == 2, res.output
+    assert res.output.strip().splitlines()[-1] == f"error: {message}"
+    assert not out.exists()  # refused before anything was written
+
+
+@pytest.mark.parametrize("fields, message", [
+    ({"profile": "deptr-mot", "window": 16}, f"window (--window) {DEFAULT_ONLY}"),
+    ({"profile": "deptr-mot", "keep_overlaps": True}, f"keep_overlaps (--keep-overlaps) {DEFAULT_ONLY}"),
+    ({"clip_length": 3}, f"clip_length (--clip-length) {DEPTR_ONLY}"),
+    ({"trainer_inputs": ("native",)}, f"trainer_inputs (--trainer-input) {DEPTR_ONLY}"),
+    ({"depth_compression": "lzf"}, "depth_compression (--depth-compression) is not read without --save-depth"),
+    ({"feature_dtype": "int8"}, "feature_dtype (--feature-dtype) is not read: this run stores no feature maps"),
+])
+def test_python_refuses_a_field_the_profile_does_not_read(fields, message):
+    with pytest.raises(ConfigError) as err:
+        RunConfig(depth="file", segmenter="box", **fields)
+    assert str(err.value).startswith(message)
+
+
+def test_options_that_apply_are_accepted():
+    RunConfig(depth="file", segmenter="box", save_depth=True, depth_compression="lzf")
+    RunConfig(depth="file", segmenter="box", profile="deptr-mot", clip_length=3, trainer_inputs=("native",))
+    config = RunConfig(depth="file", segmenter="box", profile="deptr-mot", save_depth=True, depth_compression="none")
+    assert get_profile("deptr-mot").options_read(config) >= {"depth_compression", "clip_length", "trainer_inputs"}
+
+
+def test_labels_on_is_refused_in_python_under_deptr_mot(demo_root, tmp_path):
+    config = RunConfig(depth="file", segmenter="box", profile="deptr-mot", trainer_inputs=("native",))
+    with pytest.raises(ConfigError, match=r"^labels_on \(--labels-on\) is not read by --profile deptr-mot"):
+        run_dataset(demo_root, tmp_path / "out", config, progress=False, labels_on="host")
+    assert not (tmp_path / "out").exists()
+
+
+def test_every_profile_reads_only_options_it_names():
+    """The vocabulary is one table: every option a profile declares has a flag to name it by."""
+    for name in PROFILES:
+        assert get_profile(name).reads <= set(OPTION_FLAGS), name
+    readers = [get_profile(name).reads for name in PROFILES]
+    assert not set.intersection(*map(set, readers))  # what one profile reads alone, the others do not
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--min-visibility", "1.5"], "box filter: min_visibility=1.5 must be in [0, 1]"),
+    (["--decode-workers", "-1"], "Invalid value for '--decode-workers': -1 is not in the range x>=0."),
+    (["--profile", "deptr-mot", "--trainer-input", "99999x99999"],
+     "trainer input '99999x99999' is too large: at most 8192 pixels a side and 16.8 MP"),
+    (["--summary-json", "{tmp}/run.txt"], "--summary-json {tmp}/run.txt: the file is written as JSON; give a name ending in .json"),
+    (["--summary-json", "{tmp}/missing/run.json"], "--summary-json {tmp}/missing/run.json: its folder {tmp}/missing does not exist"),
+])
+def test_values_outside_their_meaning_are_one_line_before_anything_loads(demo_root, tmp_path, args, message):
+    args = [a.replace("{tmp}", str(tmp_path)) for a in args]
+    out = tmp_path / "out"
+    res = CliRunner().invoke(main, ["run", str(demo_root), "--out", str(out), "--depth", "file", "--segmenter", "box", *args])
+    assert res.exit_code == 2, res.output
+    assert message.replace("{tmp}", str(tmp_path)) in res.output and "Traceback" not in res.output
+    assert not out.exists()
+
+
+def test_a_folder_where_a_shard_goes_is_refused_before_labelling(demo_root, tmp_path):
+    out = tmp_path / "out"
+    (out / "DEMO-01.h5").mkdir(parents=True)
+    res = CliRunner().invoke(main, ["run", str(demo_root), "--out", str(out), "--depth", "file", "--segmenter", "box"])
+    assert res.exit_code == 2, res.output
+    assert f"error: {out / 'DEMO-01.h5'}: is a folder (or another non-file) where the shard of" in res.output
+    assert sorted(p.name for p in out.iterdir()) == ["DEMO-01.h5"]  # nothing written beside it
+
+
+def test_filters_that_leave_nothing_to_label_exit_2_unless_allowed(mot17_mini, tmp_path):
+    args = ["run", str(mot17_mini), "--out", str(tmp_path / "out"), "--segmenter", "box", "--classes", "99"]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 2, res.output
+    assert res.output.strip().splitlines()[-1] == (
+        "error: nothing to label in 1 sequence(s) (filters: --classes 99): no gt boxes left after filtering "
+        "(156 rows: 68 ignore flag, 88 class filter); --allow-empty accepts a run that labels nothing"
+    )
+    res = CliRunner().invoke(main, args + ["--allow-empty"])
+    assert res.exit_code == 0, res.output
+    assert "skipped  MOT17-02-FRCNN: no gt boxes left after filtering" in res.output
+
+
+def test_an_empty_job_array_task_is_not_an_error(demo_root, tmp_path):
+    summary = run_dataset(demo_root, tmp_path / "out", RunConfig(depth="file", segmenter="box"), shard=(1, 2), progress=False)
+    assert summary.results == []
