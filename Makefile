@@ -16,11 +16,12 @@ STRIDE ?= 4
 LABEL_ARGS ?=
 PYTEST_ARGS ?=
 
-.PHONY: install test test-fast demo labels bench gpu-check clean help FORCE
+.PHONY: install test test-fast demo demo-deptr labels bench gpu-check clean help FORCE
 
 help:
 	@echo "make demo     synthetic sequence -> shards -> soft-label error table (sets up .venv first)"
 	@echo "make test     full test suite (sets up .venv first)"
+	@echo "make demo-deptr  a deptr-mot shard made offline with stand-ins (random-weight VDA, exact masks)"
 	@echo "make labels DATASET=ROOT OUT=DIR [DEPTH=spec SEGMENTER=spec WINDOW=B STRIDE=S LABEL_ARGS=...]"
 	@echo "make bench    run the benchmarks in benchmarks/"
 	@echo "make gpu-check  real teachers in fp16 on a CUDA GPU: frames/s and peak memory"
@@ -54,6 +55,9 @@ test-fast: install
 
 demo: install
 	$(BIN)/labelgen demo --out demo_out
+
+demo-deptr: install
+	$(BIN)/labelgen demo --profile deptr-mot --out demo_out
 
 labels: install
 	$(BIN)/labelgen run $(DATASET) --out $(OUT) --depth $(DEPTH) --segmenter $(SEGMENTER) \

@@ -3,9 +3,10 @@ detector-side model on the shard with the DepTR-MOT teacher losses.
 
 1. ``labelgen.synthetic.make_demo_sequence`` writes a small MOT sequence with per-frame instance
    maps under ``masks/`` (read by the ``file`` segmenter, a stand-in for SAM 2).
-2. A ViT-S Video Depth Anything checkpoint with RANDOM weights is written: a stand-in that
-   exercises the real model code and the shard layout, not a trained model (its depth and
-   features mean nothing; use ``video_depth_anything_vits.pth`` for real labels).
+2. The depth teacher is ``vda-random``: the ViT-S Video Depth Anything network with RANDOM
+   weights, a stand-in that exercises the real model code and the shard layout, not a trained
+   model (its depth and features mean nothing; use ``vda:checkpoint=video_depth_anything_vits.pth``
+   for real labels).
 3. ``run_dataset(..., RunConfig(profile="deptr-mot", ...))`` writes the shard.
 4. ``DeptrClipDataset`` + ``collate`` feed a tiny model: a conv backbone with 256-channel maps at
    strides 8/16/32 (the detector maps the alignment loss reads) and a per-box depth head on the
@@ -30,14 +31,13 @@ from labelgen.alignment import depth_target_loss
 from labelgen.integrations.deptr import DeptrBatch, DeptrClipDataset, alignment_loss_from_ready, collate
 from labelgen.pipeline import RunConfig, run_dataset
 from labelgen.synthetic import make_demo_sequence
-from teachers.depth.vda.model import VideoDepthAnything
 
 DETECTOR_CHANNELS = 256  # D-FINE's decoder memory maps, strides 8 / 16 / 32
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", type=Path, default=Path("out/train_deptr_step"), help="work folder (data, checkpoint, shards)")
+    parser.add_argument("--out", type=Path, default=Path("out/train_deptr_step"), help="work folder (data, shards)")
     parser.add_argument("--frames", type=int, default=16, help="frames of the synthetic sequence (> 6 for one clip of 4 frames 2 apart)")
     parser.add_argument("--width", type=int, default=160)
     parser.add_argument("--height", type=int, default=120)
@@ -53,22 +53,19 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
-def prepare(args: argparse.Namespace) -> Path:
-    """Write the synthetic sequence under ``out/data`` and a random-weight VDA checkpoint; returns the checkpoint."""
+def prepare(args: argparse.Namespace) -> None:
+    """Write the synthetic sequence under ``out/data``."""
     make_demo_sequence(args.out / "data", num_frames=args.frames, width=args.width, height=args.height, num_people=6, seed=args.seed)
-    torch.manual_seed(args.seed)
-    checkpoint = args.out / "vda_vits_RANDOM_WEIGHTS.pth"
-    torch.save(VideoDepthAnything.from_config("vits").state_dict(), checkpoint)
     print(
-        f"NOTE: {checkpoint.name} holds RANDOM weights: a stand-in that exercises the labelling and training\n"
-        "      path, not a trained depth model. Its depths and features are meaningless."
+        f"NOTE: the depth teacher is vda-random:seed={args.seed}, the Video Depth Anything network with RANDOM weights:\n"
+        "      a stand-in that exercises the labelling and training path, not a trained depth model (its depths and\n"
+        "      features are meaningless; the shard's provenance says stand_in: true)."
     )
-    return checkpoint
 
 
-def label(args: argparse.Namespace, checkpoint: Path) -> Path:
-    """The deptr-mot shard of the synthetic sequence (VDA from ``checkpoint``, the ``file`` segmenter); returns its path."""
-    config = RunConfig(profile="deptr-mot", depth=f"vda:checkpoint={checkpoint}", segmenter="file", trainer_inputs=("native",))
+def label(args: argparse.Namespace) -> Path:
+    """The deptr-mot shard of the synthetic sequence (random-weight VDA, the ``file`` segmenter); returns its path."""
+    config = RunConfig(profile="deptr-mot", depth=f"vda-random:seed={args.seed}", segmenter="file", trainer_inputs=("native",))
     summary = run_dataset(args.out / "data", args.out / "shards", config, progress=False, keep_going=False, force=True)
     result = summary.results[0]
     print(f"labelled {result.name}: {result.frames} frames, {result.instances} boxes -> {result.path}")
@@ -176,10 +173,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     torch.set_num_threads(args.threads)
     try:
         start = time.perf_counter()
-        checkpoint = prepare(args)
+        prepare(args)
         setup = time.perf_counter() - start
         start = time.perf_counter()
-        shard = label(args, checkpoint)
+        shard = label(args)
         labelling = time.perf_counter() - start
         start = time.perf_counter()
         depth_log, align_log = train(shard, args)
@@ -196,7 +193,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         "align_end": window_mean(align_log, last=True),
     }
     print(
-        f"set-up {setup:.1f} s (sequence, checkpoint), labelling {labelling:.1f} s, training {training:.1f} s ({args.steps} steps)\n"
+        f"set-up {setup:.1f} s (sequence), labelling {labelling:.1f} s, training {training:.1f} s ({args.steps} steps)\n"
         f"depth_loss {result['depth_start']:.6f} -> {result['depth_end']:.6f}; "
         f"align_loss {result['align_start']:.4f} -> {result['align_end']:.4f} (means of the first / last tenth of the steps)"
     )

@@ -540,15 +540,33 @@ def validate(shards: tuple[Path, ...], deep: bool) -> None:
 
 
 @main.command()
-@click.option("--out", "out_dir", default="demo_out", show_default=True, type=click.Path(path_type=Path), help="Where the sample and its shards go.")
-@click.option("--frames", "num_frames", default=24, show_default=True, help="Frames of the synthetic sequence.")
-@click.option("--seed", default=0, show_default=True, help="Random seed of the synthetic scene.")
-def demo(out_dir: Path, num_frames: int, seed: int) -> None:
-    """The embedded default job: a synthetic sequence with exact depth and masks is labelled
-    with exact depth and each stand-in segmenter; prints each one's soft-label error."""
+@click.option("--out", "out_dir", default="demo_out", show_default=True, type=click.Path(path_type=Path),
+              help="Where the sample and its shards go (--profile deptr-mot: OUT/deptr-mot/).")
+@click.option("--profile", default="default", show_default=True, type=click.Choice(PROFILES),
+              help="default: the error table of each stand-in segmenter. deptr-mot: a deptr-mot shard made offline "
+                   "with stand-ins (random-weight VDA, exact masks), as the DepTR-MOT trainer reads it.")
+@click.option("--frames", "num_frames", type=click.IntRange(min=1), default=None,
+              help="Frames of the synthetic sequence [default: 24; deptr-mot: 12].")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0), help="Random seed of the synthetic scene (and of the random VDA weights).")
+def demo(out_dir: Path, profile: str, num_frames: int | None, seed: int) -> None:
+    """The embedded default job, offline.
+
+    \b
+    default:   a synthetic sequence with exact depth and masks is labelled with exact depth and each
+               stand-in segmenter; prints each one's soft-label error against the truth.
+    deptr-mot: the same kind of sequence labelled with the deptr-mot profile by stand-ins (the Video
+               Depth Anything network with random weights, the exact masks); prints what the shard
+               holds for the DepTR-MOT trainer (see docs/deptr_trainer.md).
+    """
+    if profile != "default":
+        from labelgen.demo import format_deptr, run_deptr_demo
+
+        made = run_deptr_demo(out_dir / profile, num_frames=num_frames or 12, seed=seed, progress=False)
+        click.echo(format_deptr(made))
+        return
     from labelgen.demo import format_table, run_demo
 
-    rows = run_demo(out_dir, num_frames=num_frames, seed=seed, progress=False)
+    rows = run_demo(out_dir, num_frames=num_frames or 24, seed=seed, progress=False)
     click.echo(f"Synthetic sequence: {out_dir / 'data'}   (depth teacher: file = exact metric depth)")
     click.echo("Soft-label error against the exact labels (mean true depth over the visible mask):")
     click.echo(format_table(rows))

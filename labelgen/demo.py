@@ -1,4 +1,5 @@
-"""``make demo``: synthetic sequence -> shards with each stand-in segmenter -> error table."""
+"""``make demo``: synthetic sequence -> shards with each stand-in segmenter -> error table; and
+``labelgen demo --profile deptr-mot``: the same kind of sequence -> a deptr-mot shard, offline."""
 
 from __future__ import annotations
 
@@ -68,4 +69,65 @@ def format_table(rows: list[ErrorRow]) -> str:
             f"{r.segmenter:<10} {r.instances:>9d} {r.mae:>7.3f} {r.median_abs:>8.3f} "
             f"{r.mean_rel_pct:>9.2f} {100 * r.within_5pct:>8.1f}% {r.flagged:>7d}"
         )
+    return "\n".join(lines)
+
+
+#: The deptr-mot demo's teachers: both stand-ins (random-weight VDA network, the exact masks on disk).
+DEPTR_DEPTH, DEPTR_SEGMENTER = "vda-random", "file"
+
+
+@dataclass
+class DeptrDemo:
+    """What ``labelgen demo --profile deptr-mot`` made: the shard and what it holds."""
+
+    data: Path
+    shard: Path
+    frames: int
+    instances: int
+    clips: int
+    clip_length: int
+    clip_interval: int
+    inputs: list[tuple[str, tuple[int, int], int, list[str]]]  # (name, (H, W), clip targets, "layer_2 (48, 15, 20)" ...)
+    teachers: dict[str, str]  # role -> "name [STAND-IN]"
+
+
+def run_deptr_demo(out_dir: Path, num_frames: int = 12, seed: int = 0, progress: bool = True) -> DeptrDemo:
+    """Label a small synthetic sequence with the deptr-mot profile into ``out_dir/shards`` with the
+    stand-ins :data:`DEPTR_DEPTH` (seeded by ``seed``) and :data:`DEPTR_SEGMENTER`, at the native
+    trainer input (fast on a CPU); returns what the shard holds."""
+    out_dir = Path(out_dir)
+    seq_dir = make_demo_sequence(out_dir / "data", num_frames=num_frames, width=160, height=120, num_people=6, seed=seed)
+    config = RunConfig(profile="deptr-mot", depth=f"{DEPTR_DEPTH}:seed={seed}", segmenter=DEPTR_SEGMENTER,
+                       trainer_inputs=("native",))
+    run_dataset(out_dir / "data", out_dir / "shards", config, progress=progress, force=True, keep_going=False)
+    path = out_dir / "shards" / f"{seq_dir.name}.h5"
+    with open_shard(path) as shard:
+        inputs = []
+        for name in shard.trainer_inputs:
+            trainer = shard.trainer(name)
+            maps = [f"{f} {tuple(trainer.group[f'aligned/{f}'].shape[1:])}" for f in trainer.feature_names("aligned")]
+            inputs.append((name, tuple(trainer.input_hw), int(trainer.targets["depth"].size), maps))
+        teachers = {role: t["name"] + (" [STAND-IN]" if t.get("stand_in") else "") for role, t in shard.attrs["teachers"].items()}
+        return DeptrDemo(out_dir / "data", path, shard.num_frames, int(shard.instances["depth"].shape[0]),
+                         int(shard.clip_rows.shape[0]), int(shard.attrs["clip_length"]), int(shard.attrs["clip_interval"]),
+                         inputs, teachers)
+
+
+def format_deptr(demo: DeptrDemo) -> str:
+    """The lines ``labelgen demo --profile deptr-mot`` prints."""
+    lines = [
+        f"Synthetic sequence: {demo.data}   ({demo.frames} frames)",
+        f"Teachers: depth {demo.teachers['depth']} (the Video Depth Anything network with RANDOM weights: real code, "
+        f"meaningless depth), segmenter {demo.teachers['segmenter']} (the sequence's exact instance masks)",
+        f"deptr-mot shard: {demo.shard}",
+        f"  {demo.clips} training clips of {demo.clip_length} frames {demo.clip_interval} apart, {demo.instances} boxes",
+    ]
+    for name, (height, width), targets, maps in demo.inputs:
+        lines.append(f"  trainer input {name} ({height}x{width}): {targets} clip targets; loss-ready features "
+                     + ", ".join(maps))
+    lines += [
+        f"Next: labelgen inspect {demo.shard}",
+        "      the trainer's side: docs/deptr_trainer.md; a training step on such a shard: "
+        ".venv/bin/python examples/train_deptr_step.py --quick",
+    ]
     return "\n".join(lines)

@@ -215,6 +215,7 @@ def register(role: str, name: str, target: str) -> None:
 register(DEPTH, "file", "teachers.depth.file:FileDepth")
 register(DEPTH, "groundplane", "teachers.depth.groundplane:GroundPlaneDepth")
 register(DEPTH, "vda", "teachers.depth.vda.adapter:VideoDepthAnythingTeacher")
+register(DEPTH, "vda-random", "teachers.depth.vda.random_weights:RandomVideoDepthAnything")
 register(DEPTH, "depth-anything-v2", "teachers.depth.depth_anything_v2:DepthAnythingV2Teacher")
 register(DEPTH, "hf-depth", "teachers.depth.hf_depth:HfDepthTeacher")
 # Segmenters

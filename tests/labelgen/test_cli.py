@@ -52,7 +52,7 @@ def test_teachers_lists_stand_ins_and_real_teachers(runner):
     assert res.exit_code == 0
     for name in ("file", "groundplane", "vda", "depth-anything-v2", "box", "ellipse", "grabcut", "occluder", "sam2", "edgetam"):
         assert f"  {name} " in res.output
-    assert res.output.count("STAND-IN") == 7
+    assert res.output.count("STAND-IN") == 8  # file x2, groundplane, vda-random, box, ellipse, grabcut, occluder
 
 
 def test_run_inspect_validate_on_mot17_mini(runner, mot17_mini, tmp_path):
@@ -155,3 +155,19 @@ def test_validate_takes_a_folder_of_shards(runner, demo_root, tmp_path):
     res = runner.invoke(main, ["preview", str(out / "DEMO-01.h5"), "--out", str(tmp_path / "frame.jpg")])
     assert res.exit_code == 2
     assert f"error: --out {tmp_path / 'frame.jpg'}: the file is written as PNG; give a name ending in .png" in res.output
+
+
+def test_demo_deptr_mot_makes_a_stand_in_shard_offline(runner, tmp_path):
+    from labelgen.shard.reader import open_shard
+
+    res = runner.invoke(main, ["demo", "--profile", "deptr-mot", "--out", str(tmp_path), "--frames", "8"])
+    assert res.exit_code == 0, res.output
+    shard = tmp_path / "deptr-mot" / "shards" / "DEMO-01.h5"
+    assert f"deptr-mot shard: {shard}" in res.output
+    assert "depth vda-random [STAND-IN]" in res.output and "segmenter file [STAND-IN]" in res.output
+    assert "2 training clips of 4 frames 2 apart" in res.output and "docs/deptr_trainer.md" in res.output
+    with open_shard(shard) as s:
+        assert s.profile == "deptr-mot" and s.clip_rows.shape == (2, 4)
+        assert all(t["stand_in"] for t in s.attrs["teachers"].values())
+        assert s.trainer("native").feature_names("aligned") == ["layer_2", "layer_3", "layer_4"]
+    assert runner.invoke(main, ["validate", str(shard)]).exit_code == 0

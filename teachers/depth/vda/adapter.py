@@ -107,7 +107,6 @@ class VideoDepthAnythingTeacher(DepthTeacher):
     def __init__(self, device: str = "cpu", **options: Any) -> None:
         super().__init__(device, **options)  # options checked (and defaulted) by Teacher
         config = self.config
-        self._checkpoint = check_checkpoint_path(config["checkpoint"], self.name)
 
         import torch
 
@@ -117,9 +116,14 @@ class VideoDepthAnythingTeacher(DepthTeacher):
         self.preprocess_on_device = preprocess_on_device(config["preprocess"], self._torch_device)
         self._input_size = int(config["input_size"])
         self._official = config["mode"] == "official"
-        self._aligner = LongVideoAligner(metric=bool(config["metric"]))
-        self._model = _load_model(self._checkpoint, config["size"], self._torch_device)
-        self.model_dir = self._checkpoint  # hashed for the provenance by Teacher.checkpoint_hashes
+        self._aligner = LongVideoAligner(metric=bool(config.get("metric", False)))
+        self._model = self._build_model()
+
+    def _build_model(self) -> "VideoDepthAnything":
+        """The network on the teacher's device, from the released checkpoint (``checkpoint``)."""
+        checkpoint = check_checkpoint_path(self.config["checkpoint"], self.name)
+        self.model_dir = checkpoint  # hashed for the provenance by Teacher.checkpoint_hashes
+        return _load_model(checkpoint, self.config["size"], self._torch_device)
 
     def start_sequence(self) -> None:
         self._aligner.reset()
