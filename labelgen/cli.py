@@ -446,7 +446,7 @@ def inspect(shard: Path) -> None:
     """Print a summary of SHARD: provenance, sizes, label statistics, flags."""
     import numpy as np
 
-    from labelgen.labels import FLAG_NAMES
+    from labelgen.labels import FLAG_NAMES, FLAGGED, count_flagged
     from labelgen.shard.reader import open_shard
 
     with open_shard(shard) as s:
@@ -486,9 +486,12 @@ def inspect(shard: Path) -> None:
             q = np.nanpercentile(depth, [0, 25, 50, 75, 100])
             click.echo("  depth        min {:.4g}  q25 {:.4g}  median {:.4g}  q75 {:.4g}  max {:.4g}".format(*q))
             click.echo(f"  mask pixels  median {int(np.median(inst['mask_pixels']))}")
+            k = count_flagged(inst["flags"])
+            click.echo(f"  flagged      {k:>6} ({100 * k / n:.1f}%): {FLAGGED_MEANING}, by bit:")
             for bit, name in FLAG_NAMES.items():
                 k = int(np.count_nonzero(inst["flags"] & bit))
-                click.echo(f"  flag {name:<18} {k:>6} ({100 * k / n:.1f}%)")
+                note = "  (box cut to the image: informational, not flagged)" if not bit & FLAGGED else ""
+                click.echo(f"  flag {name:<18} {k:>6} ({100 * k / n:.1f}%){note}")
         for name in s.trainer_inputs:
             trainer = s.trainer(name)
             height, width = trainer.input_hw

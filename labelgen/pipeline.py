@@ -176,7 +176,9 @@ class RunSummary:
 
 
 def dataset_label(seq: Sequence) -> str:
-    root = seq.path.parent.parent if seq.split else seq.path.parent
+    """``MOT17/train``: the dataset folder's name and the split (folder names on disk, ``.`` resolved)."""
+    path = seq.path.resolve()
+    root = path.parent.parent if seq.split else path.parent
     return f"{root.name}/{seq.split}" if seq.split else root.name
 
 

@@ -171,3 +171,16 @@ def test_demo_deptr_mot_makes_a_stand_in_shard_offline(runner, tmp_path):
         assert all(t["stand_in"] for t in s.attrs["teachers"].values())
         assert s.trainer("native").feature_names("aligned") == ["layer_2", "layer_3", "layer_4"]
     assert runner.invoke(main, ["validate", str(shard)]).exit_code == 0
+
+
+def test_inspect_counts_flagged_as_run_does(runner, mot17_mini, tmp_path):
+    import re
+
+    run = runner.invoke(main, ["run", str(mot17_mini), "--out", str(tmp_path), "--segmenter", "box"])
+    flagged = int(re.search(r"(\d+) flagged \(empty mask or segmenter fallback\)", run.output).group(1))
+    assert run.exit_code == 0 and flagged > 0  # box masks lose contested pixels: some end up empty
+    res = runner.invoke(main, ["inspect", str(tmp_path / "MOT17-02-FRCNN.h5")])
+    lines = res.output.splitlines()
+    assert f"  flagged      {flagged:>6} ({100 * flagged / 88:.1f}%): empty mask or segmenter fallback, by bit:" in lines
+    clipped = next(line for line in lines if line.startswith("  flag clipped"))
+    assert clipped.endswith("(box cut to the image: informational, not flagged)")

@@ -1,6 +1,8 @@
 """The label job end to end: shards, exact labels on the synthetic sample, safe writing, reruns."""
 
 
+from pathlib import Path
+
 import h5py
 import numpy as np
 import pytest
@@ -201,3 +203,13 @@ def test_per_frame_depth_teachers_run_windows_side_by_side(demo_root, tmp_path):
     assert len(predicted) <= seq.num_frames + 8  # the last window may overlap the one before
     with open_shard(tmp_path / "a.h5") as shard:
         assert (shard.attrs["window"], shard.attrs["stride"]) == (8, 8)
+
+
+def test_a_relative_root_records_the_dataset_folder_name(demo_root, tmp_path, monkeypatch):
+    monkeypatch.chdir(demo_root / "train")
+    run_dataset(Path("DEMO-01"), tmp_path / "out", RunConfig(depth="file", segmenter="box"), progress=False)
+    with open_shard(tmp_path / "out" / "DEMO-01.h5") as shard:
+        assert shard.attrs["dataset"] == f"{demo_root.name}/train" and shard.sequence == "DEMO-01"
+    monkeypatch.chdir(demo_root / "train" / "DEMO-01")  # "." is the sequence: named after its folder
+    run_dataset(Path("."), tmp_path / "dot", RunConfig(depth="file", segmenter="box"), progress=False)
+    assert [p.name for p in (tmp_path / "dot").glob("*.h5")] == ["DEMO-01.h5"]
