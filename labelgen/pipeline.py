@@ -393,6 +393,7 @@ def label_sequence(
     started = time.perf_counter()
     if input_fingerprint is None:
         input_fingerprint = fp.encode(_teacher_fingerprint(seq, depth_teacher, segmenter))
+    depth_teacher.begin_sequence(seq.teacher_info())  # before the provenance is read: it may record a per-sequence fit
     if config.profile == PROFILE:
         instances, flagged = deptr_mot.label_sequence(
             seq, depth_teacher, segmenter, config.deptr_settings(), out_path,
@@ -415,7 +416,6 @@ def label_sequence(
         save_depth=config.save_depth, keep_overlaps=config.keep_overlaps,
         label_device=label_device(labels_on, depth_teacher.device),
     )
-    depth_teacher.start_sequence()
     with ShardWriter(
         out_path, seq.num_frames, config.depth_compression, config.feature_compression, config.feature_dtype
     ) as writer:

@@ -328,6 +328,39 @@ class TrainerClip:
             )
 
 
+@dataclass(frozen=True)
+class SequenceInfo:
+    """What a teacher may know about a sequence before its first frame (:meth:`DepthTeacher.begin_sequence`).
+
+    ``path``: the sequence folder. ``image_size``: (width, height) in pixels. Every kept gt box of
+    the sequence, all frames together: ``boxes`` (N, 4) float32 x, y, w, h in image pixels (after
+    clipping to the image), ``clipped`` (N,) bool (the box was cut at the image border),
+    ``visibility`` (N,) float32 (MOT's gt visibility, -1 where the gt has none).
+    """
+
+    path: Path
+    image_size: tuple[int, int]
+    boxes: np.ndarray
+    clipped: np.ndarray
+    visibility: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "path", Path(self.path))
+        size = tuple(self.image_size)
+        if len(size) != 2 or not all(isinstance(v, (int, np.integer)) and v >= 1 for v in size):
+            raise ValueError(
+                f"SequenceInfo.image_size: expected (width, height) of whole numbers >= 1, got {self.image_size!r}"
+            )
+        object.__setattr__(self, "image_size", (int(size[0]), int(size[1])))
+        dims: dict[str, int] = {}
+        check_array("SequenceInfo.boxes", self.boxes, ("N", 4), np.float32, dims)
+        check_array("SequenceInfo.clipped", self.clipped, ("N",), np.bool_, dims)
+        check_array("SequenceInfo.visibility", self.visibility, ("N",), np.float32, dims)
+
+    def __len__(self) -> int:
+        return int(self.boxes.shape[0])
+
+
 @dataclass
 class DepthPrediction:
     """What a depth teacher returns for a window.
@@ -565,6 +598,8 @@ class DepthTeacher(Teacher):
     frames_are_independent: bool = False
 
     contract: DepthContract
+    # The record of the sequence being labelled, set by begin_sequence (None: not given).
+    sequence: SequenceInfo | None = None
 
     def __init__(self, device: str = "cpu", **options: Any) -> None:
         """Options checked by :class:`Teacher`; then the contract for them, the one place that sets
@@ -595,8 +630,22 @@ class DepthTeacher(Teacher):
             frames_are_independent=cls.frames_are_independent,
         )
 
+    def begin_sequence(self, info: SequenceInfo | None = None) -> None:
+        """Start a sequence: keep ``info`` as ``self.sequence``, then call :meth:`start_sequence`.
+
+        The pipeline calls this before each sequence's first frame (window or clip). An adapter
+        that needs the sequence's gt boxes (or its size) reads ``self.sequence`` in its
+        ``start_sequence()`` hook, where None means they were not given (e.g. a teacher used
+        directly); it overrides that hook, not this method.
+        """
+        if info is not None and not isinstance(info, SequenceInfo):
+            raise TypeError(f"begin_sequence: expected a SequenceInfo or None, got {type(info).__name__}")
+        self.sequence = info
+        self.start_sequence()
+
     def start_sequence(self) -> None:
-        """Reset any per-sequence state; called before the first window of each sequence."""
+        """Reset any per-sequence state; called by :meth:`begin_sequence` before the first window of
+        each sequence (``self.sequence`` already set). Callable directly, as before."""
 
     # -- the calls: checked here, computed by the adapter ---------------------------------------
 

@@ -22,6 +22,7 @@ from labelgen.mot.gt import GtTable, read_gt
 from labelgen.mot.images import load_rgb
 from labelgen.mot.naming import listed, number_images, sequence_name
 from labelgen.mot.seqinfo import SeqInfo, read_seqinfo
+from teachers.base import SequenceInfo
 
 SPLITS = ("train", "val", "test")
 
@@ -126,7 +127,8 @@ class Sequence:
             raise DataError(f"image directory {info.im_dir!r} named in seqinfo.ini does not exist", info.path, info.line("imDir"))
         found = number_images(image_dir, info.im_ext)
         images, numbers = list(found.paths), found.frames
-        split = path.parent.name if path.parent.name in SPLITS else ""
+        parent = path.resolve().parent.name
+        split = parent if parent in SPLITS else ""
         seq = cls(
             path=path,
             info=info,
@@ -271,6 +273,17 @@ class Sequence:
     def boxes(self, frame: int) -> Boxes:
         """The kept boxes of gt frame ``frame``, sorted by track id (empty if none)."""
         return self._boxes.get(int(frame)) or Boxes.empty()
+
+    def teacher_info(self) -> SequenceInfo:
+        """The record a teacher gets before this sequence's first frame: every kept gt box, in frame
+        order (none for a sequence without gt)."""
+        kept = [self._boxes[f] for f in sorted(self._boxes)] or [Boxes.empty()]
+        return SequenceInfo(
+            self.path, self.size,
+            boxes=np.concatenate([b.xywh for b in kept]),
+            clipped=np.concatenate([b.clipped for b in kept]),
+            visibility=np.concatenate([b.visibility for b in kept]),
+        )
 
     def frame_at(self, index: int) -> Frame:
         number = int(self.frame_numbers[index])

@@ -305,7 +305,6 @@ def label_sequence(
     next_row = 0
     samples = NormSampler()
     instances = flagged = 0
-    depth_teacher.start_sequence()
     with ShardWriter(out_path, num_frames, *storage) as writer, closing(cache):
         writer.set_clips(np.asarray([c.rows for c in clips], np.int32))
         groups = [writer.trainer_input(inp.name, inp.hw) for inp in inputs]

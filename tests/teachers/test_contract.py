@@ -20,6 +20,7 @@ from teachers.base import (
     MaskSet,
     SegmentRequest,
     Segmenter,
+    SequenceInfo,
     TrainerClip,
     WindowInput,
 )
@@ -279,3 +280,54 @@ def test_a_depth_reading_segmenter_needs_the_depth() -> None:
 
     with pytest.raises(ConfigError, match="segmenter 'needs-depth' needs the depth teacher's map; none was given"):
         NeedsDepth().segment(_request())
+
+
+# --- the sequence record and begin_sequence ---
+
+
+def _info(n: int = 3, **change) -> SequenceInfo:
+    fields = {
+        "path": Path("seq"), "image_size": (8, 6), "boxes": np.zeros((n, 4), np.float32),
+        "clipped": np.zeros(n, bool), "visibility": np.ones(n, np.float32),
+    }
+    return SequenceInfo(**(fields | change))
+
+
+def test_a_sequence_record_checks_itself() -> None:
+    info = _info(path="seq", image_size=[8, 6])
+    assert info.path == Path("seq") and info.image_size == (8, 6) and len(info) == 3
+    with pytest.raises(ValueError, match=r"^SequenceInfo.boxes: expected \(N, 4\) float32, got \(3, 4\) float64$"):
+        _info(boxes=np.zeros((3, 4)))
+    with pytest.raises(ValueError, match=r"^SequenceInfo.boxes: expected \(N, 4\) float32, got \(3, 5\) float32$"):
+        _info(boxes=np.zeros((3, 5), np.float32))
+    with pytest.raises(ValueError, match=r"^SequenceInfo.clipped: expected \(N,\) bool with N=3, got \(2,\) bool$"):
+        _info(clipped=np.zeros(2, bool))
+    with pytest.raises(ValueError, match=r"^SequenceInfo.clipped: expected \(N,\) bool, got \(3,\) int64$"):
+        _info(clipped=np.zeros(3, np.int64))
+    with pytest.raises(ValueError, match=r"^SequenceInfo.visibility: expected \(N,\) float32 ndarray, got list$"):
+        _info(visibility=[1.0, 1.0, 1.0])
+    for size in [(8,), (0, 6), (8.5, 6)]:
+        with pytest.raises(ValueError, match=r"SequenceInfo.image_size: expected \(width, height\) of whole numbers >= 1"):
+            _info(image_size=size)
+    with pytest.raises(AttributeError):
+        info.boxes = np.zeros((0, 4), np.float32)  # frozen
+
+
+def test_begin_sequence_keeps_the_record_then_calls_the_hook() -> None:
+    class Counting(Probe):
+        def start_sequence(self) -> None:
+            self.started.append(self.sequence)
+
+    teacher = Counting()
+    teacher.started = []
+    assert teacher.sequence is None  # before any sequence
+    info = _info()
+    teacher.begin_sequence(info)
+    assert teacher.sequence is info and teacher.started == [info]
+    teacher.begin_sequence()
+    assert teacher.sequence is None and teacher.started == [info, None]
+    teacher.start_sequence()  # the hook alone, as callers did before begin_sequence
+    assert teacher.started == [info, None, None]
+    with pytest.raises(TypeError, match="begin_sequence: expected a SequenceInfo or None, got dict"):
+        teacher.begin_sequence({"boxes": []})
+    Probe().begin_sequence(info)  # the base's hook does nothing

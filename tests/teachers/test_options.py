@@ -30,8 +30,8 @@ BAD_SPECS = [
     (registry.DEPTH, "groundplane:focal=0", "teacher 'groundplane': option focal=0 must be > 0"),
     (registry.SEGMENTER, "occluder:tolerance=-1", "teacher 'occluder': option tolerance=-1 must be > 0"),
     (registry.DEPTH, "groundplane:max_depth=-1", "teacher 'groundplane': option max_depth=-1 must be > 0"),
-    (registry.DEPTH, "groundplane:horizon=1", "teacher 'groundplane': option horizon=1 must be in [0, 1)"),
-    (registry.DEPTH, "groundplane:horizon=-0.1", "teacher 'groundplane': option horizon=-0.1 must be in [0, 1)"),
+    (registry.DEPTH, "groundplane:horizon=1", "teacher 'groundplane': option horizon=1 must be in [-10, 1)"),
+    (registry.DEPTH, "groundplane:horizon=-11", "teacher 'groundplane': option horizon=-11 must be in [-10, 1)"),
     (registry.SEGMENTER, "grabcut:min_fraction=1.5", "teacher 'grabcut': option min_fraction=1.5 must be in [0, 1]"),
     (registry.SEGMENTER, "occluder:tolerance=0", "teacher 'occluder': option tolerance=0 must be > 0"),
     (registry.SEGMENTER, "occluder:core=0", "teacher 'occluder': option core=0 must be in (0, 1]"),
@@ -83,7 +83,7 @@ def test_bad_values_are_refused_when_the_stand_in_is_built(role, spec, message):
         (GroundPlaneDepth, {"camera_height": -1.0}, "teacher 'groundplane': option camera_height=-1.0 must be > 0"),
         (GroundPlaneDepth, {"focal": 0}, "teacher 'groundplane': option focal=0 must be > 0"),
         (GroundPlaneDepth, {"max_depth": "-1"}, "teacher 'groundplane': option max_depth=-1 must be > 0"),
-        (GroundPlaneDepth, {"horizon": 1.0}, "teacher 'groundplane': option horizon=1.0 must be in [0, 1)"),
+        (GroundPlaneDepth, {"horizon": 1.0}, "teacher 'groundplane': option horizon=1.0 must be in [-10, 1)"),
         (OccluderSegmenter, {"tolerance": -1}, "teacher 'occluder': option tolerance=-1 must be > 0"),
         (FileDepth, {"kind": "inches"}, "teacher 'file': option kind='inches' must be one of metric, relative_disparity, pseudo"),
         (FileDepth, {"dir": 3}, "teacher 'file': option dir=3 must be a string"),
@@ -97,7 +97,7 @@ def test_bad_values_are_refused_by_direct_construction(cls, options, message):
 
 def test_direct_construction_applies_the_defaults():
     teacher = GroundPlaneDepth()  # was KeyError: 'horizon' (defaults came only from the registry)
-    assert teacher.config == {"horizon": 0.4, "camera_height": 1.6, "focal": 1.0, "max_depth": 80.0}
+    assert teacher.config == {"horizon": None, "camera_height": None, "focal": 1.0, "max_depth": None}  # None: fitted per sequence
     images = np.zeros((1, 10, 8, 3), np.uint8)
     depth = teacher.predict(WindowInput(images, [Path("img1/000001.jpg")], [1], Path("."))).depth
     assert depth.shape == (1, 10, 8) and depth.max() == 80.0

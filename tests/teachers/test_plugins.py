@@ -350,7 +350,7 @@ def test_a_registered_class_by_module_path_is_itself(site):
      "a segmenter teacher subclasses teachers.base.Segmenter, 'GroundPlaneDepth' is a DepthTeacher (give it as --depth)"),
     (registry.DEPTH, "teachers.base:Option", "'Option' is another class"),
     (registry.DEPTH, "teachers.base:DepthTeacher", "class 'DepthTeacher' declares no name"),
-    (registry.DEPTH, "teachers.depth.groundplane:GroundPlaneDepth:horizon=2", "option horizon=2 must be in [0, 1)"),
+    (registry.DEPTH, "teachers.depth.groundplane:GroundPlaneDepth:horizon=2", "option horizon=2 must be in [-10, 1)"),
 ])
 def test_module_path_errors_are_clear(role, spec, message):
     with pytest.raises(ConfigError) as info:
@@ -359,7 +359,7 @@ def test_module_path_errors_are_clear(role, spec, message):
 
 
 def test_the_unknown_teacher_message_mentions_module_paths():
-    with pytest.raises(ConfigError, match=r"unknown depth teacher 'nosuch'; known: .*vda \(or a class by module path"):
+    with pytest.raises(ConfigError, match=r"unknown depth teacher 'nosuch'; known: .*vda, vda-random \(or a class by module path"):
         registry.resolve(registry.DEPTH, "nosuch")
 
 
