@@ -119,15 +119,20 @@ class _QACommand(click.Command):
     """``labelgen qa --help`` lists every metric a --fail-on rule can name (imported only for the help)."""
 
     def format_epilog(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
-        from labelgen.qa import metrics_help
+        from labelgen.qa import default_gates_help, metrics_help
 
         formatter.write_paragraph()
-        formatter.write("Metrics (for --fail-on; each is computed per sequence and per dataset, pooled):\n")
+        formatter.write("Metrics (for --fail-on; each is computed per sequence and per dataset: pooled, or the\n"
+                        "largest / smallest of its sequences where it says so):\n")
         formatter.write(metrics_help() + "\n")
         formatter.write_paragraph()
-        formatter.write("Exit status: 0 every rule holds (or none given); 1 a --fail-on rule is broken (each one is\n"
-                        "printed with its value and sequence); 2 bad input: a missing file, a file that is not a\n"
-                        "shard, a bad --fail-on rule (one 'error:' line).\n")
+        formatter.write("Default gates (labelgen/health.py: degenerate labels), applied with or without --fail-on\n"
+                        "(--no-default-gates turns them off); each is checked like a --fail-on rule:\n")
+        formatter.write(default_gates_help() + "\n")
+        formatter.write_paragraph()
+        formatter.write("Exit status: 0 every rule holds (or none given); 1 a default gate or a --fail-on rule is\n"
+                        "broken (each one is printed with its value and sequence); 2 bad input: a missing file, a\n"
+                        "file that is not a shard, a bad --fail-on rule (one 'error:' line).\n")
 
 
 def _qa_inputs(inputs: tuple[Path, ...]) -> list[Path]:
@@ -152,22 +157,27 @@ def _qa_inputs(inputs: tuple[Path, ...]) -> list[Path]:
               help="Report folder: report.html (self-contained, opens from disk) and summary.json.")
 @click.option("--fail-on", "fail_on", default=None, metavar="RULES",
               help='Comma-separated rules METRIC>VALUE (or >=, <, <=), e.g. "empty_mask_rate>0.05,boundary_jump_p95>0.1": '
-                   "exit 1 if any sequence or dataset breaks one.")
+                   "exit 1 if any sequence or dataset breaks one. Checked together with the default gates.")
+@click.option("--no-default-gates", "no_default_gates", is_flag=True, default=False,
+              help="Do not apply the default gates that fail degenerate labels (a constant or all-zero teacher, labels "
+                   "that do not vary, most labels at a clamp, frozen tracks, no usable label; listed below).")
 @click.option("--image-root", type=click.Path(path_type=Path), default=None,
               help="Split folder containing <sequence>/ for the outlier thumbnails (default: each shard's source folder).")
 @click.option("--thumbnails", type=click.IntRange(min=0, max=20), default=20, show_default=True,
               help="Outliers per criterion drawn as a crop of their frame (0: none; no image is read).")
 @click.option("--feature-frames", type=click.IntRange(min=0), default=8, show_default=True,
               help="Frames per shard whose stored feature maps are read for norms and NaN/Inf counts.")
-def qa_command(shards: tuple[Path, ...], out_dir: Path, fail_on: str | None, image_root: Path | None, thumbnails: int,
-               feature_frames: int) -> None:
+def qa_command(shards: tuple[Path, ...], out_dir: Path, fail_on: str | None, no_default_gates: bool,
+               image_root: Path | None, thumbnails: int, feature_frames: int) -> None:
     """Check the labels in SHARDS (files or folders of *.h5) before training on them.
 
     Writes REPORT_DIR/report.html and summary.json: per dataset and per sequence, coverage
     (flag rates, labels without depth, stand-in teachers), temporal consistency of each track's
     label, window seams (deptr-mot: spread across clips), geometry sanity (lower boxes nearer),
-    mask quality, outliers with thumbnails and their (sequence, frame, track) for `labelgen
-    preview`, and feature-map norms. Streams over the shards, reading their instance tables.
+    mask quality, label health (degenerate labels), outliers with thumbnails and their
+    (sequence, frame, track) for `labelgen preview`, and feature-map norms. Streams over the
+    shards, reading their instance tables. The default gates fail degenerate labels even without
+    --fail-on (see below; --no-default-gates turns them off).
     """
     import sys
 
@@ -180,26 +190,31 @@ def qa_command(shards: tuple[Path, ...], out_dir: Path, fail_on: str | None, ima
     if image_root is not None and not image_root.is_dir():
         raise ConfigError(f"--image-root {image_root}: no such folder")
     paths = _qa_inputs(shards)
-    result = run_qa(paths, out_dir, rules, image_root=image_root, thumbnails=thumbnails, feature_frames=feature_frames)
+    result = run_qa(paths, out_dir, rules, image_root=image_root, thumbnails=thumbnails, feature_frames=feature_frames,
+                    default_gates=not no_default_gates)
     sequences = sum(len(d.sequences) for d in result.datasets)
     instances = sum(d.instances for d in result.datasets)
     click.echo(f"qa: {len(result.datasets)} dataset(s), {sequences} sequence(s), {instances:,} instances "
                f"in {result.seconds:.1f} s -> {result.report}, {result.summary}")
-    columns = ("instances", "empty_mask_rate", "no_depth_rate", "temporal_change_p95", "track_change_ratio",
-               "boundary_jump_ratio", "clip_spread_p95", "geometry_corr_median", "mask_fill_median")
+    columns = ("instances", "empty_mask_rate", "no_depth_rate", "label_spread", "saturated_rate", "temporal_change_p95",
+               "track_change_ratio", "boundary_jump_ratio", "clip_spread_p95", "geometry_corr_median", "mask_fill_median")
     width = max([len(q.sequence) for d in result.datasets for q in d.sequences] + [8])
     click.echo(f"{'sequence':<{width}} " + " ".join(f"{METRICS[c].short:>{max(len(METRICS[c].short), 9)}}" for c in columns))
     for d in result.datasets:
         for name, values in [(q.sequence, q.metrics) for q in d.sequences] + ([(f"[{d.name}]", d.metrics)] if len(d.sequences) > 1 else []):
             click.echo(f"{name:<{width}} " + " ".join(
                 f"{METRICS[c].format(values.get(c)):>{max(len(METRICS[c].short), 9)}}" for c in columns))
+    for d in result.datasets:
+        for q in d.sequences:
+            for line in q.problems:
+                click.secho(f"degenerate labels: {q.sequence}: {line}", fg="yellow")
     for violation in result.violations:
         click.secho(violation.line(), fg="red")
     for res in result.rules:
         if not res.checked:
-            click.secho(f"rule {res.rule}: not checked, no sequence has a value for {res.rule.metric}", fg="yellow")
+            what = "default gate" if res.rule.default else "rule"
+            click.secho(f"{what} {res.rule}: not checked, no sequence has a value for {res.rule.metric}", fg="yellow")
     if result.verdict == "fail":
-        broken = sum(not r.passed for r in result.rules)
-        click.secho(f"verdict: FAIL ({broken} of {len(result.rules)} rule(s) broken)", fg="red", bold=True)
+        click.secho(f"verdict: {result.verdict_line()}", fg="red", bold=True)
         sys.exit(1)
-    click.secho(f"verdict: {'PASS' if result.verdict == 'pass' else 'no --fail-on rules given'}", fg="green")
+    click.secho(f"verdict: {result.verdict_line()}", fg="green")

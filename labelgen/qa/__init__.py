@@ -3,8 +3,8 @@
 :func:`run_qa` streams over the shards one at a time (memory bounded by the largest shard's
 instance table plus fixed-size aggregates), writes ``report.html`` (self-contained: figures
 and thumbnails embedded as base64 PNG) and ``summary.json`` (no NaN: missing values are
-null), and checks the ``--fail-on`` rules. The metric names are defined once, in
-:data:`labelgen.qa.metrics.METRICS`.
+null), and checks the ``--fail-on`` rules and the default gates (degenerate labels, defined once in
+:mod:`labelgen.health`). The metric names are defined once, in :data:`labelgen.qa.metrics.METRICS`.
 """
 
 from __future__ import annotations
@@ -15,11 +15,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
-from labelgen.qa.aggregate import DatasetQA, Rule, RuleResult, check_rules, parse_rules
+from labelgen import health
+from labelgen.qa.aggregate import DatasetQA, Rule, RuleResult, check_rules, default_rules, parse_rules, with_default_gates
 from labelgen.qa.metrics import CRITERIA, METRICS, FEATURE_FRAMES, TOP_K, Metric, SequenceQA, analyse_shard
 from labelgen.shard.reader import ImageRoot
 
-__all__ = ["METRICS", "Metric", "QAResult", "Rule", "parse_rules", "run_qa", "metrics_help"]
+__all__ = ["METRICS", "Metric", "QAResult", "Rule", "default_rules", "parse_rules", "run_qa", "metrics_help",
+           "default_gates_help"]
 
 
 @dataclass
@@ -41,6 +43,17 @@ class QAResult:
     def violations(self):
         return [v for r in self.rules for v in r.violations]
 
+    def verdict_line(self) -> str:
+        """``FAIL (1 of 5 default gate(s) broken, 0 of 2 --fail-on rule(s) broken)`` and the like."""
+        if not self.rules:
+            return "no rules (--no-default-gates and no --fail-on)"
+        parts = []
+        for default, what in ((True, "default gate(s)"), (False, "--fail-on rule(s)")):
+            mine = [r for r in self.rules if r.rule.default == default]
+            if mine:
+                parts.append(f"{sum(not r.passed for r in mine)} of {len(mine)} {what} broken")
+        return f"{self.verdict.upper()} ({', '.join(parts)})"
+
 
 def metrics_help(width: int = 100) -> str:
     """The metric list for ``labelgen qa --help``."""
@@ -56,6 +69,11 @@ def metrics_help(width: int = 100) -> str:
     return "\n".join(lines)
 
 
+def default_gates_help() -> str:
+    """The default gates, one line each, for ``labelgen qa --help`` and the report."""
+    return "\n".join(f"    {str(rule):<27} {health.GATE_MEANING[rule.metric]}" for rule in default_rules())
+
+
 def run_qa(
     shards: Sequence[str | Path],
     out_dir: str | Path,
@@ -65,10 +83,12 @@ def run_qa(
     thumbnails: int = TOP_K,
     feature_frames: int = FEATURE_FRAMES,
     progress: Callable[[SequenceQA], None] | None = None,
+    default_gates: bool = True,
 ) -> QAResult:
     """QA of ``shards`` into ``out_dir/report.html`` and ``out_dir/summary.json``.
 
-    ``rules``: parsed rules or the ``--fail-on`` text. ``thumbnails``: outliers per criterion
+    ``rules``: parsed rules or the ``--fail-on`` text; ``default_gates``: also apply the default
+    gates (:func:`default_rules`: they fail degenerate labels), after the given rules. ``thumbnails``: outliers per criterion
     drawn as a crop of their frame (images found through each shard's ``source`` attribute or
     ``image_root``). A shard that cannot be opened is a ShardError (nothing is written).
     """
@@ -81,6 +101,7 @@ def run_qa(
     figs.require_matplotlib()
     if isinstance(rules, str) or rules is None:
         rules = parse_rules(rules)
+    rules = with_default_gates(list(rules), default_gates)
     datasets: dict[str, DatasetQA] = {}
     for path in shards:
         qa, values = analyse_shard(path, feature_frames=feature_frames)
@@ -106,7 +127,8 @@ def run_qa(
                 else:
                     thumbs[(ds.name, name, i)] = (None, f"beyond --thumbnails {thumbnails}")
     verdict = "none" if not results else ("pass" if all(r.passed for r in results) else "fail")
-    meta = {"version": __version__, "generated": time.strftime("%Y-%m-%d %H:%M:%S"), "shards": [str(p) for p in shards]}
+    meta = {"version": __version__, "generated": time.strftime("%Y-%m-%d %H:%M:%S"), "shards": [str(p) for p in shards],
+            "default_gates": default_gates}
     html = build_html(ordered, results, figures, thumbs, verdict=verdict, meta=meta)
     summary = summary_dict(ordered, results, verdict, meta)
     text = json.dumps(summary, indent=1, allow_nan=False)
@@ -130,8 +152,12 @@ def summary_dict(datasets: list[DatasetQA], results: list[RuleResult], verdict: 
         "generated": meta["generated"],
         "verdict": verdict,
         "shards": meta["shards"],
-        "rules": [{"rule": str(r.rule), "passed": r.passed, "checked": r.checked, "worst": r.worst,
-                   "worst_where": r.worst_where, "violations": [v.as_dict() for v in r.violations]} for r in results],
+        "default_gates": {"applied": bool(meta.get("default_gates", True)),
+                          "rules": [str(r) for r in default_rules()],
+                          "meaning": {str(r): health.GATE_MEANING[r.metric] for r in default_rules()}},
+        "rules": [{"rule": str(r.rule), "default_gate": r.rule.default, "passed": r.passed, "checked": r.checked,
+                   "worst": r.worst, "worst_where": r.worst_where, "violations": [v.as_dict() for v in r.violations]}
+                  for r in results],
         "metrics": {m.name: {"section": m.section, "description": m.description, "how": m.how} for m in METRICS.values()},
         "datasets": [
             {
@@ -145,7 +171,8 @@ def summary_dict(datasets: list[DatasetQA], results: list[RuleResult], verdict: 
                      "teachers": q.teachers, "stand_in_teachers": q.stand_ins, "frames": q.frames, "instances": q.instances,
                      "tracks": q.tracks, "metrics": q.metrics, "counts": q.counts,
                      "per_class": {str(k): v for k, v in q.per_class.items()}, "worst_tracks": q.worst_tracks,
-                     "worst_frames": q.worst_frames, "windows": q.windows, "features": q.features, "notes": q.notes}
+                     "worst_frames": q.worst_frames, "windows": q.windows, "features": q.features, "notes": q.notes,
+                     "health": q.health, "problems": q.problems}
                     for q in ds.sequences
                 ],
             }

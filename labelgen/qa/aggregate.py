@@ -1,4 +1,5 @@
-"""Dataset aggregates (bounded: fixed histograms, reservoirs, top-k) and ``--fail-on`` rules."""
+"""Dataset aggregates (bounded: fixed histograms, reservoirs, top-k), ``--fail-on`` rules and the
+default gates (:data:`labelgen.health.DEFAULT_GATES`, always applied unless turned off)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ from typing import Any
 import numpy as np
 
 from labelgen.errors import ConfigError
-from labelgen.qa.metrics import CRITERIA, METRICS, RATIO_FLOOR, TOP_K, WORST_TRACKS, SequenceQA, ShardValues
+from labelgen.health import DEFAULT_GATES
+from labelgen.qa.metrics import CRITERIA, METRICS, RATIO_FLOOR, TOP_K, WORST_TRACKS, SequenceQA, ShardValues, track_key
 from labelgen.qa.stats import BINS, Reservoir, TopK, histogram, json_float
 
 MAX_WINDOW_SERIES = 8  # sequences whose per-window scale/shift are plotted per dataset
@@ -36,7 +38,7 @@ class DatasetQA:
         self.offset_n = np.zeros(MAX_OFFSETS, np.int64)
         self.worst_tracks = TopK(WORST_TRACKS)
         self.window_series = TopK(MAX_WINDOW_SERIES)
-        self.outliers = {name: TopK(TOP_K) for name in CRITERIA}
+        self.outliers = {name: TopK(TOP_K, key=track_key) for name in CRITERIA}  # one record per (sequence, track)
         self.features: dict[str, dict] = {}
         self.metrics: dict[str, float | None] = {}
         self.profiles: set[str] = set()
@@ -123,6 +125,10 @@ class DatasetQA:
             "flagged_rate": c.get("flagged", 0) / n if n else None,
             "no_depth_rate": c.get("no_depth", 0) / n if n else None,
             "stand_in_teachers": extreme("stand_in_teachers", max),
+            "teacher_depth_range": extreme("teacher_depth_range", min),
+            "label_spread": extreme("label_spread", min),
+            "saturated_rate": extreme("saturated_rate", max),
+            "constant_track_rate": s["constant_tracks"] / s["tracks_tested"] if s.get("tracks_tested") else None,
             "temporal_change_mean": s["steps_sum"] / s["steps_n"] if s.get("steps_n") else None,
             "temporal_change_p95": r["step"].quantile(0.95),
             "track_change_max": extreme("track_change_max", max),
@@ -198,17 +204,33 @@ _RULE = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*(>=|<=|>|<)\s*([-+]?(?:\d+\.
 
 @dataclass(frozen=True)
 class Rule:
-    """``metric op threshold``: broken where the metric's value satisfies the comparison."""
+    """``metric op threshold``: broken where the metric's value satisfies the comparison.
+    ``default``: one of the default gates (:func:`default_rules`), not a ``--fail-on`` rule."""
 
     metric: str
     op: str
     threshold: float
+    default: bool = field(default=False, compare=False)
 
     def __str__(self) -> str:
         return f"{self.metric}{self.op}{self.threshold:g}"
 
     def broken(self, value: float | None) -> bool:
         return value is not None and _OPS[self.op](value, self.threshold)
+
+
+def default_rules() -> list[Rule]:
+    """The default gates: :data:`labelgen.health.DEFAULT_GATES` as rules (they fail degenerate labels)."""
+    return [Rule(metric, op, float(threshold), default=True) for metric, op, threshold in DEFAULT_GATES]
+
+
+def with_default_gates(rules: list[Rule], default_gates: bool = True) -> list[Rule]:
+    """``rules`` (the ``--fail-on`` ones) followed by the default gates that none of them repeats."""
+    rules = list(rules)
+    if not default_gates:
+        return rules
+    given = {(r.metric, r.op, r.threshold) for r in rules}
+    return rules + [r for r in default_rules() if (r.metric, r.op, r.threshold) not in given]
 
 
 def parse_rules(text: str | None) -> list[Rule]:
@@ -241,13 +263,16 @@ class Violation:
 
     def line(self) -> str:
         fmt = METRICS[self.rule.metric].format(self.value)
+        how = {"pooled": "all its sequences pooled", "sum": "summed over its sequences",
+               "max": "the largest of its sequences", "min": "the smallest of its sequences"}
         where = f"sequence {self.name} (dataset {self.dataset}, {self.shard})" if self.scope == "sequence" \
-            else f"dataset {self.name} (all its sequences pooled)"
-        return f"rule broken: {self.rule}: {self.rule.metric} = {fmt} in {where}"
+            else f"dataset {self.name} ({how.get(METRICS[self.rule.metric].dataset, 'all its sequences')})"
+        what = "default gate broken" if self.rule.default else "rule broken"
+        return f"{what}: {self.rule}: {self.rule.metric} = {fmt} in {where}"
 
     def as_dict(self) -> dict:
-        return {"rule": str(self.rule), "metric": self.rule.metric, "value": self.value, "scope": self.scope,
-                "name": self.name, "dataset": self.dataset, "shard": self.shard}
+        return {"rule": str(self.rule), "default_gate": self.rule.default, "metric": self.rule.metric, "value": self.value,
+                "scope": self.scope, "name": self.name, "dataset": self.dataset, "shard": self.shard}
 
 
 @dataclass

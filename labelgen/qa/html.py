@@ -8,7 +8,8 @@ import shlex
 from html import escape
 from typing import Iterable
 
-from labelgen.qa.aggregate import DatasetQA, RuleResult
+from labelgen import health
+from labelgen.qa.aggregate import DatasetQA, RuleResult, default_rules
 from labelgen.qa.metrics import CRITERIA, GEOMETRY_WEAK, METRICS, SequenceQA
 
 THUMBS_SHOWN = 8  # outlier cards shown per criterion; the rest (and a table of all) fold out
@@ -120,7 +121,8 @@ def _teacher_cell(q: SequenceQA | None, ds: DatasetQA, role: str) -> str:
 
 
 def _kpis(ds: DatasetQA, broken: _Broken) -> str:
-    keys = ["instances", "frames", "empty_mask_rate", "no_depth_rate", "temporal_change_p95", "track_change_ratio",
+    keys = ["instances", "frames", "empty_mask_rate", "no_depth_rate", "label_spread", "saturated_rate",
+            "temporal_change_p95", "track_change_ratio",
             "boundary_jump_ratio" if "deptr-mot" not in ds.profiles else "clip_spread_p95", "geometry_corr_median",
             "mask_fill_median", "mean_median_gap_p95"]
     out = []
@@ -172,7 +174,7 @@ def _dataset_section(ds: DatasetQA, k: int, figures: dict[str, bytes | None], th
         return [f'<td title="{escape(q.path)}">{escape(q.sequence)}</td>', f'<td class="n">{q.tracks:,}</td>']
 
     # coverage
-    cov = ["frames", "instances", "instances_per_frame", "empty_mask_rate", "fallback_rate", "clipped_rate",
+    cov = ["frames", "instances", "instances_per_frame", "empty_mask_rate", "fallback_rate", "flagged_rate", "clipped_rate",
            "no_depth_rate", "stand_in_teachers"]
 
     def cov_lead(q):
@@ -181,6 +183,26 @@ def _dataset_section(ds: DatasetQA, k: int, figures: dict[str, bytes | None], th
     h.append("<h3>Coverage</h3>")
     h.append(_table([("sequence", False), ("tracks", True), ("depth", False), ("segmenter", False)] +
                     [(m, True) for m in cov], _metric_rows(ds, cov, broken, [], cov_lead)))
+    # label health: degenerate labels (labelgen.health)
+    h.append("<h3>Label health <small>degenerate labels: a constant or all-zero teacher, a clamp, frozen tracks</small></h3>")
+    sick = [(q, line) for q in ds.sequences for line in q.problems]
+    if sick:
+        h.append('<p class="note warn"><b>Degenerate labels</b>:</p><ul class="viol">' + "".join(
+            f"<li><b>{escape(q.sequence)}</b>: {escape(line)}</li>" for q, line in sick[:100]) + "</ul>")
+    else:
+        h.append('<p class="note">No degenerate labels found (labelgen.health: teacher depth not constant, labels '
+                 "vary, no clamp holds most of them, tracks not frozen).</p>")
+    hea = ["teacher_depth_range", "label_spread", "saturated_rate", "constant_track_rate"]
+
+    def hea_lead(q):
+        if q is None:
+            return lead(q) + ["<td></td>", f'<td class="n">{sum(s.health.get("tracks_tested", 0) for s in ds.sequences):,}</td>']
+        value, side = q.health.get("saturated_value"), q.health.get("saturated_side")
+        extreme = "-" if value is None else f"{side} {value:.6g}"
+        return lead(q) + [f"<td>{escape(extreme)}</td>", f'<td class="n">{q.health.get("tracks_tested", 0):,}</td>']
+
+    h.append(_table([("sequence", False), ("tracks", True), ("saturated at", False), ("tracks tested", True)]
+                    + [(m, True) for m in hea], _metric_rows(ds, hea, broken, [], hea_lead)))
     # temporal
     h.append("<h3>Temporal consistency <small>frame-to-frame change of each track's normalised label</small></h3>")
     if figures.get("temporal"):
@@ -283,6 +305,7 @@ def build_html(datasets: list[DatasetQA], results: list[RuleResult], figures: di
     frames = sum(d.frames for d in datasets)
     instances = sum(d.instances for d in datasets)
     label = {"pass": "PASS", "fail": "FAIL", "none": "NO RULES"}[verdict]
+    gates_on = bool(meta.get("default_gates", True))
     out = [
         "<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
         '<meta name="viewport" content="width=device-width, initial-scale=1">',
@@ -300,11 +323,19 @@ def build_html(datasets: list[DatasetQA], results: list[RuleResult], figures: di
             if not r.checked:
                 tag = '<span class="tag na">N/A</span>'
             worst = _fmt(r.rule.metric, r.worst)
-            rows.append(f"<tr><td><code>{escape(str(r.rule))}</code></td><td>{tag}</td><td class='n'>{r.checked}</td>"
-                        f"<td class='n'>{len(r.violations)}</td><td class='n'>{worst}</td><td>{escape(r.worst_where)}</td>"
-                        f"<td>{escape(METRICS[r.rule.metric].description)}</td></tr>")
-        sec.append(_table([("rule (--fail-on)", False), ("result", False), ("checked", True), ("broken in", True),
-                           ("worst value", True), ("where", False), ("metric", False)], rows))
+            kind = "default gate" if r.rule.default else "--fail-on"
+            meaning = health.GATE_MEANING[r.rule.metric] if r.rule.default else METRICS[r.rule.metric].description
+            rows.append(f"<tr><td><code>{escape(str(r.rule))}</code></td><td>{kind}</td><td>{tag}</td>"
+                        f"<td class='n'>{r.checked}</td><td class='n'>{len(r.violations)}</td><td class='n'>{worst}</td>"
+                        f"<td>{escape(r.worst_where)}</td><td>{escape(meaning)}</td></tr>")
+        sec.append(_table([("rule", False), ("from", False), ("result", False), ("checked", True), ("broken in", True),
+                           ("worst value", True), ("where", False), ("breaking it means", False)], rows))
+        if gates_on:
+            sec.append('<p class="note">Default gates (<code>labelgen.health</code>) fail degenerate labels and are applied '
+                       "with or without <code>--fail-on</code>; <code>--no-default-gates</code> turns them off.</p>")
+        else:
+            sec.append('<p class="note warn">Default gates turned off (<code>--no-default-gates</code>): degenerate labels '
+                       "(a constant or all-zero teacher, a clamp, frozen tracks) are not gated.</p>")
         violations = [v for r in results for v in r.violations]
         if violations:
             items = "".join(f"<li>{escape(v.line())}</li>" for v in violations[:100])
@@ -313,10 +344,12 @@ def build_html(datasets: list[DatasetQA], results: list[RuleResult], figures: di
         for r in results:
             if not r.checked:
                 sec.append(f'<p class="note warn">Rule <code>{escape(str(r.rule))}</code> could not be checked: no sequence has '
-                           f"a value for {escape(r.rule.metric)} (e.g. window seams in deptr-mot shards).</p>")
+                           f"a value for {escape(r.rule.metric)} (e.g. window seams in deptr-mot shards, teacher_depth_range in shards "
+                           f"of earlier builds, constant_track_rate without tracks of {health.MIN_TRACK_LABELS} usable labels).</p>")
     else:
-        sec.append('<p class="note">No <code>--fail-on</code> rules were given: the report describes the labels and '
-                   "gates nothing. Example: <code>--fail-on \"empty_mask_rate&gt;0.05,boundary_jump_ratio&gt;3\"</code>.</p>")
+        sec.append('<p class="note">No rules: <code>--no-default-gates</code> and no <code>--fail-on</code>, so the report '
+                   "describes the labels and gates nothing. Example: <code>--fail-on "
+                   "\"empty_mask_rate&gt;0.05,boundary_jump_ratio&gt;3\"</code>.</p>")
     stand = sorted({f"{role} {q.teachers[role]['name']}" for d in datasets for q in d.sequences for role in q.stand_ins})
     if stand:
         sec.append(f'<p class="note warn"><b>Stand-in teachers in use:</b> {escape(", ".join(stand))}: CPU stand-ins, not '
@@ -327,12 +360,16 @@ def build_html(datasets: list[DatasetQA], results: list[RuleResult], figures: di
     out += sec
     for k, ds in enumerate(datasets):
         out.append(_dataset_section(ds, k, figures.get(ds.name, {}), thumbs, broken))
+    gates = {}
+    for rule in default_rules():
+        gates.setdefault(rule.metric, []).append(str(rule))
     rows = [f"<tr><td><code>{escape(m.name)}</code></td><td>{escape(m.section)}</td><td>{escape(m.description)}</td>"
-            f"<td>{escape(m.how)}</td><td>{escape(m.dataset)}</td></tr>" for m in METRICS.values()]
+            f"<td>{escape(m.how)}</td><td>{escape(m.dataset)}</td><td><code>{escape(', '.join(gates.get(m.name, [])))}</code></td></tr>"
+            for m in METRICS.values()]
     out.append('<section id="metrics"><h2>Metric definitions <small>usable in --fail-on "NAME&gt;VALUE,..."; '
                "evaluated on every sequence and every dataset (pooled)</small></h2>"
                + _table([("name", False), ("section", False), ("meaning", False), ("how it is computed", False),
-                        ("dataset value", False)], rows)
+                        ("dataset value", False), ("default gate", False)], rows)
                + "</section>")
     out.append(f'<p style="color:#6b7487;font-size:12.5px">Shards: {escape(", ".join(meta["shards"][:20]))}'
                f'{" ..." if len(meta["shards"]) > 20 else ""}</p></main></body></html>')

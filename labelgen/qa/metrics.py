@@ -10,8 +10,10 @@ the per-instance arrays of a :class:`ShardValues`, which the dataset aggregate
 
 Conventions: ``depth_norm`` is the shard's normalised label (0 = near, 1 = far for every depth
 kind, clipped to [0, 1]: the paper's eta, what a trainer sees). A label is *usable* when it is
-finite and, in a deptr-mot shard, not the placeholder 0 of an empty mask. A *step* is one
-track's change between two consecutive frame rows where both labels are usable.
+finite and, in a deptr-mot shard, not the placeholder 0 of an empty mask
+(:func:`labelgen.health.usable_labels`). A *step* is one track's change between two consecutive
+frame rows where both labels are usable. "Degenerate" (the health section, the default gates)
+is defined once, in :mod:`labelgen.health`.
 """
 
 from __future__ import annotations
@@ -23,10 +25,11 @@ from typing import Any
 
 import numpy as np
 
+from labelgen import health
 from labelgen.errors import ShardError
-from labelgen.labels import FLAG_EMPTY_MASK, FLAG_NAMES
+from labelgen.labels import FLAG_EMPTY_MASK, FLAG_NAMES, FLAGGED_MEANING, count_flagged
 from labelgen.mot.boxes import pixel_regions
-from labelgen.qa.stats import TopK, average_ranks, json_float, pearson
+from labelgen.qa.stats import TopK, average_ranks, first_per_group, json_float, pearson
 from labelgen.shard.reader import Shard, decode_feature, open_shard, shard_image_size
 
 TOP_K = 20  # outliers kept per criterion (per sequence and per dataset)
@@ -44,7 +47,7 @@ class Metric:
     """One metric usable in ``--fail-on``: ``name`` is what a rule names."""
 
     name: str
-    section: str  # coverage, temporal, seams, geometry, mask, features
+    section: str  # coverage, health, temporal, seams, geometry, mask, features
     description: str
     how: str
     fmt: str = ".3g"
@@ -78,11 +81,29 @@ METRICS: dict[str, Metric] = {
         _M("fallback_rate", "coverage", "share of instances where the segmenter used its fallback",
            "flag bit 1 (e.g. GrabCut collapsed to the ellipse)", "%", label="fallback"),
         _M("clipped_rate", "coverage", "share of boxes clipped to the image", "flag bit 2", "%", label="clipped"),
-        _M("flagged_rate", "coverage", "share of instances with any flag", "flags != 0", "%", label="any flag"),
+        _M("flagged_rate", "coverage", f"share of instances flagged: {FLAGGED_MEANING}",
+           "flag bit 0 or 1 (labelgen.labels.FLAGGED, what `labelgen run` counts as flagged); clipped boxes are "
+           "counted apart in clipped_rate", "%", label="flagged"),
         _M("no_depth_rate", "coverage", "share of instances without a usable label",
-           "depth is NaN (no valid depth in the box), or in deptr-mot the placeholder 0 of an empty mask", "%", label="no depth"),
+           "depth is NaN (no valid depth in the box), or in deptr-mot the placeholder 0 of an empty mask "
+           "(a default gate fails a sequence where none is usable)", "%", label="no depth"),
         _M("stand_in_teachers", "coverage", "teachers marked as CPU stand-ins",
            "count of roles in the `teachers` attribute with stand_in: true (dataset: the largest)", "d", "max", label="stand-ins"),
+        _M("teacher_depth_range", "health", "range of the teacher's depth (0: constant, e.g. all zeros)",
+           "teacher_depth_max - teacher_depth_min shard attributes: the largest and smallest finite teacher depth of the "
+           "normalisation sample, before widening (null in shards of earlier builds, or when no depth was finite); "
+           "dataset: the smallest", ".4g", "min", label="teacher range"),
+        _M("label_spread", "health", "relative spread of the labels (0: every label equal)",
+           f"(p95 - p5) / max(|median|, {health.TINY:g}) of the usable labels, in the teacher's units "
+           f"(null below {health.MIN_LABELS} usable labels); dataset: the smallest", ".3g", "min", label="spread"),
+        _M("saturated_rate", "health", "share of labels at one extreme value (a clamp)",
+           f"usable labels equal (to {health.SAME_RTOL:g} relative) to the largest usable label, or to the smallest, "
+           "whichever holds more, counted when at least 2 do (e.g. groundplane's max_depth); dataset: the largest",
+           "%", "max", label="saturated"),
+        _M("constant_track_rate", "health", "share of tracks whose label never changes",
+           f"tracks with >= {health.MIN_TRACK_LABELS} usable labels that span at most {health.SAME_RTOL:g} of their "
+           "magnitude, over those tracks (dataset: pooled over its tracks; null when no track has that many)", "%",
+           label="constant tracks"),
         _M("temporal_change_mean", "temporal", "mean frame-to-frame change of a track's normalised label",
            "mean |depth_norm[t] - depth_norm[t-1]| over all steps (same track, consecutive frame rows)", ".4f", label="mean change"),
         _M("temporal_change_p95", "temporal", "95th percentile of the frame-to-frame change",
@@ -134,6 +155,11 @@ CRITERIA: dict[str, tuple[str, str, bool]] = {
 }
 
 
+def track_key(record: dict) -> tuple:
+    """The outlier galleries keep one record per track: (shard, sequence, track)."""
+    return record.get("shard"), record.get("sequence"), record.get("track")
+
+
 # -- one shard -------------------------------------------------------------------------------------
 
 
@@ -166,8 +192,8 @@ class SequenceQA:
     frames: int
     instances: int
     tracks: int
-    counts: dict[str, int]  # instance counts by flag and no_depth, for pooling
-    sums: dict[str, float]  # sums and counts of the pooled means
+    counts: dict[str, int]  # instance counts by flag, flagged and no_depth, for pooling
+    sums: dict[str, float]  # sums and counts of the pooled means (and of constant_track_rate)
     metrics: dict[str, float | None]
     per_class: dict[int, dict[str, Any]]
     worst_tracks: list[dict]  # {track, steps, mean_change, max_change, frames, depth_norm}
@@ -176,6 +202,8 @@ class SequenceQA:
     features: list[dict]
     outliers: dict[str, list[dict]]
     notes: list[str] = field(default_factory=list)
+    health: dict[str, Any] = field(default_factory=dict)  # labelgen.health.LabelHealth.as_dict()
+    problems: list[str] = field(default_factory=list)  # LabelHealth.problems(): degenerate findings, with their cause
 
     @property
     def stand_ins(self) -> list[str]:
@@ -260,17 +288,18 @@ def _analyse(shard: Shard, feature_frames: int) -> tuple[SequenceQA, ShardValues
     mask_pixels = np.asarray(inst["mask_pixels"], np.float64)
     norm = shard.normalised_depth(inst["depth"]).astype(np.float64)
     empty = (flags & FLAG_EMPTY_MASK) != 0
-    usable = np.isfinite(depth) & np.isfinite(norm)
-    if deptr:
-        usable &= ~empty
+    usable = health.usable_labels(depth, flags, empty_is_placeholder=deptr, norm=norm)
     teachers = _teachers(shard)
     source = str(attrs.get("source", ""))
     notes: list[str] = []
 
     counts = {name: int(np.count_nonzero(flags & bit)) for bit, name in FLAG_NAMES.items()}
-    counts["flagged"] = int(np.count_nonzero(flags))
-    no_depth = ~np.isfinite(depth) | (empty if deptr else np.zeros(n, bool))
-    counts["no_depth"] = int(np.count_nonzero(no_depth))
+    counts["flagged"] = count_flagged(flags)
+    counts["no_depth"] = int(np.count_nonzero(~usable))
+    teacher_range = None
+    if "teacher_depth_min" in attrs and "teacher_depth_max" in attrs:
+        teacher_range = (attrs["teacher_depth_min"], attrs["teacher_depth_max"])
+    label_health = health.label_health(depth, usable, track, teacher_range)
     metrics: dict[str, float | None] = {
         "frames": float(num_frames), "instances": float(n),
         "instances_per_frame": n / num_frames if num_frames else None,
@@ -280,8 +309,12 @@ def _analyse(shard: Shard, feature_frames: int) -> tuple[SequenceQA, ShardValues
         "flagged_rate": counts["flagged"] / n if n else None,
         "no_depth_rate": counts["no_depth"] / n if n else None,
         "stand_in_teachers": float(sum(t["stand_in"] for t in teachers.values())),
+        "teacher_depth_range": label_health.teacher_depth_range,
+        "label_spread": label_health.label_spread,
+        "saturated_rate": label_health.saturated_rate,
+        "constant_track_rate": label_health.constant_track_rate,
     }
-    outliers = {name: TopK(TOP_K) for name in CRITERIA}
+    outliers = {name: TopK(TOP_K, key=track_key) for name in CRITERIA}
 
     def rec(i: int, value: float, detail: str = "") -> dict:
         return _record(shard, seq, dataset, source, inst, frame_rows, image_names, i, value, norm, detail)
@@ -318,7 +351,7 @@ def _analyse(shard: Shard, feature_frames: int) -> tuple[SequenceQA, ShardValues
                     "max_change": float(r_max[j]), "frames": inst["frame"][rows].astype(int).tolist(),
                     "depth_norm": [json_float(v) if usable[k] else None for k, v in zip(rows, norm[rows])],
                 })
-        for j in np.argsort(-steps, kind="stable")[:TOP_K]:
+        for j in first_per_group(np.argsort(-steps, kind="stable"), step_track, TOP_K):
             outliers["temporal_step"].push(steps[j], rec(int(step_at[j]), steps[j], f"frame row {int(step_row[j])} vs the one before"))
     for key in ("track_change_max", "track_change_ratio"):
         metrics.setdefault(key, None)
@@ -359,7 +392,7 @@ def _analyse(shard: Shard, feature_frames: int) -> tuple[SequenceQA, ShardValues
                 base = float(within.mean()) if within.size else 0.0
                 metrics["boundary_jump_ratio"] = float(jumps.mean()) / max(base, RATIO_FLOOR)
                 idx = np.flatnonzero(at)
-                for j in idx[np.argsort(-jumps, kind="stable")[:TOP_K]]:
+                for j in first_per_group(idx[np.argsort(-jumps, kind="stable")], step_track, TOP_K):
                     outliers["boundary_jump"].push(steps[j], rec(int(step_at[j]), steps[j], "first frame of a window's region"))
     else:
         notes.append("deptr-mot shard: one teacher call per training clip, no stitched windows, so no window seams; "
@@ -370,7 +403,7 @@ def _analyse(shard: Shard, feature_frames: int) -> tuple[SequenceQA, ShardValues
             if has.any():
                 metrics["clip_spread_p95"] = float(np.quantile(spread[has], 0.95))
                 idx = np.flatnonzero(has)
-                for j in idx[np.argsort(-spread[has], kind="stable")[:TOP_K]]:
+                for j in first_per_group(idx[np.argsort(-spread[has], kind="stable")], track, TOP_K):
                     outliers["clip_spread"].push(spread[j], rec(int(j), spread[j], "across its clips"))
             spread = spread[has]
 
@@ -415,18 +448,18 @@ def _analyse(shard: Shard, feature_frames: int) -> tuple[SequenceQA, ShardValues
     fills = fill[has_mask]
     metrics["mask_fill_median"] = float(np.median(fills)) if fills.size else None
     metrics["mask_fill_p05"] = float(np.quantile(fills, 0.05)) if fills.size else None
-    for j in np.flatnonzero(has_mask)[np.argsort(fills, kind="stable")[:TOP_K]]:
+    for j in first_per_group(np.flatnonzero(has_mask)[np.argsort(fills, kind="stable")], track, TOP_K):
         outliers["mask_fill"].push(-fill[j], rec(int(j), fill[j], f"{int(mask_pixels[j])} px of {area[j]:.0f}"))
     gap_ok = has_mask & np.isfinite(depth) & np.isfinite(median)
     gap = np.abs(depth - median)[gap_ok] / span if np.isfinite(span) else np.zeros(0)
     metrics["mean_median_gap_p95"] = float(np.quantile(gap, 0.95)) if gap.size else None
     if gap.size:
         idx = np.flatnonzero(gap_ok)
-        for k in np.argsort(-gap, kind="stable")[:TOP_K]:
+        for k in first_per_group(np.argsort(-gap, kind="stable"), track[idx], TOP_K):
             j = int(idx[k])
             outliers["mean_median_gap"].push(gap[k], rec(j, gap[k], f"mean {depth[j]:.4g} vs median {median[j]:.4g}"))
     box_area = safe_box[:, 2] * safe_box[:, 3]
-    for j in np.flatnonzero(empty)[np.argsort(-box_area[empty], kind="stable")[:TOP_K]]:
+    for j in first_per_group(np.flatnonzero(empty)[np.argsort(-box_area[empty], kind="stable")], track, TOP_K):
         outliers["empty_mask"].push(box_area[j], rec(int(j), box_area[j], f"{box[j, 2]:.0f}x{box[j, 3]:.0f} px box"))
     per_class: dict[int, dict[str, Any]] = {}
     for c in np.unique(cls).tolist():
@@ -448,6 +481,7 @@ def _analyse(shard: Shard, feature_frames: int) -> tuple[SequenceQA, ShardValues
         "steps_sum": float(steps.sum()), "steps_n": int(steps.size),
         "boundary_sum": float(steps[step_offset == 0].sum()), "boundary_n": int(np.count_nonzero(step_offset == 0)),
         "within_sum": float(steps[step_offset > 0].sum()), "within_n": int(np.count_nonzero(step_offset > 0)),
+        "constant_tracks": label_health.constant_tracks, "tracks_tested": label_health.tracks_tested,
     }
     qa = SequenceQA(
         path=str(shard.path), sequence=seq, dataset=dataset, profile=profile, depth_kind=kind.value, teachers=teachers,
@@ -455,6 +489,7 @@ def _analyse(shard: Shard, feature_frames: int) -> tuple[SequenceQA, ShardValues
         tracks=int(np.unique(track).size), counts=counts, sums=sums, metrics={k: json_float(v) for k, v in metrics.items()},
         per_class=per_class, worst_tracks=worst_tracks, worst_frames=worst_frames, windows=windows,
         features=features, outliers={k: v.items() for k, v in outliers.items()}, notes=notes,
+        health=label_health.as_dict(), problems=label_health.problems(),
     )
     values = ShardValues(steps=steps, step_offset=step_offset, track_means=track_means, corr=corr_arr,
                          fill=fills, fill_class=cls[has_mask], gap=gap, spread=spread)

@@ -3,35 +3,72 @@ and rank correlation."""
 
 from __future__ import annotations
 
-import heapq
 import itertools
-from typing import Any
+from typing import Any, Callable, Hashable
 
 import numpy as np
 
 
 class TopK:
-    """The ``k`` records with the largest score (ties: first seen); bounded memory."""
+    """The ``k`` records with the largest score (ties: first seen); bounded memory.
 
-    def __init__(self, k: int) -> None:
+    ``key``: a function of a record; then at most one record per key is kept, the one with the
+    largest score (the outlier galleries keep one record per (sequence, track): distinct tracks,
+    not one track's frames k times). Exact: a key's record dropped to make room scored below the
+    ``k`` kept keys, so only a better record of it can come back.
+    """
+
+    def __init__(self, k: int, key: Callable[[dict], Hashable] | None = None) -> None:
         self.k = k
-        self._heap: list[tuple[float, int, dict]] = []
+        self.key = key
+        self._items: dict[Hashable, tuple[float, int, dict]] = {}  # key -> (score, -arrival, record)
         self._count = itertools.count()
+        self._low: tuple[Hashable, tuple[float, int, dict]] | None = None  # the lowest kept item, when known
+
+    def _lowest(self) -> tuple[Hashable, tuple[float, int, dict]]:
+        if self._low is None:
+            self._low = min(self._items.items(), key=lambda kv: kv[1][:2])
+        return self._low
 
     def push(self, score: float, record: dict) -> None:
-        if not np.isfinite(score):
+        if not np.isfinite(score) or self.k <= 0:
             return
-        item = (float(score), -next(self._count), record)
-        if len(self._heap) < self.k:
-            heapq.heappush(self._heap, item)
-        elif item[:2] > self._heap[0][:2]:
-            heapq.heapreplace(self._heap, item)
+        number = next(self._count)
+        item = (float(score), -number, record)
+        key = number if self.key is None else self.key(record)
+        held = self._items.get(key)
+        if held is not None:
+            if item[:2] > held[:2]:
+                self._items[key] = item
+                self._low = None
+            return
+        if len(self._items) < self.k:
+            self._items[key] = item
+            self._low = None
+            return
+        low_key, low = self._lowest()
+        if item[:2] > low[:2]:
+            del self._items[low_key]
+            self._items[key] = item
+            self._low = None
 
     def would_keep(self, score: float) -> bool:
-        return len(self._heap) < self.k or score > self._heap[0][0]
+        if self.k <= 0:
+            return False
+        return len(self._items) < self.k or score > self._lowest()[1][0]
 
     def items(self) -> list[dict]:
-        return [rec for _, _, rec in sorted(self._heap, key=lambda t: (t[0], t[1]), reverse=True)]
+        return [rec for _, _, rec in sorted(self._items.values(), key=lambda t: (t[0], t[1]), reverse=True)]
+
+
+def first_per_group(order: np.ndarray, groups: np.ndarray, k: int) -> np.ndarray:
+    """The first ``k`` entries of ``order`` (indices, best first) keeping only the first of each
+    group (``groups[order[i]]``): each group's best, the best ``k`` groups, in order."""
+    order = np.asarray(order, np.int64)
+    if order.size == 0:
+        return order
+    _, first = np.unique(np.asarray(groups)[order], return_index=True)
+    return order[np.sort(first)[:k]]
 
 
 class Reservoir:

@@ -17,7 +17,8 @@ import pytest
 from click.testing import CliRunner
 
 from labelgen.cli import main
-from labelgen.labels import FLAG_EMPTY_MASK
+from labelgen.health import DEFAULT_GATES, MIN_TRACK_LABELS
+from labelgen.labels import FLAG_CLIPPED, FLAG_EMPTY_MASK, FLAG_SEGMENTER_FALLBACK
 from labelgen.pipeline import RunConfig, run_dataset
 from labelgen.qa.metrics import METRICS
 from labelgen.qa.stats import Reservoir, TopK, spearman
@@ -148,7 +149,11 @@ def test_demo_numbers_match_independent_values(demo, demo_report):
 def test_summary_json_is_complete_and_nan_free(demo_report):
     _, summary = demo_report
     assert summary["verdict"] == "pass"
-    assert [r["rule"] for r in summary["rules"]] == RULES.split(",")
+    # the --fail-on rules, then the default gates (applied with them)
+    assert [r["rule"] for r in summary["rules"]] == RULES.split(",") + summary["default_gates"]["rules"]
+    assert [r["default_gate"] for r in summary["rules"]] == [False] * 3 + [True] * len(DEFAULT_GATES)
+    assert summary["default_gates"]["applied"] is True
+    assert summary["default_gates"]["rules"] == [f"{m}{op}{t:g}" for m, op, t in DEFAULT_GATES]
     assert set(summary["metrics"]) == set(METRICS)
     q = summary["datasets"][0]["sequences"][0]
     assert set(q["metrics"]) == set(METRICS)
@@ -243,7 +248,7 @@ def test_injected_faults_are_caught_by_their_criterion_and_fail_on(demo, demo_re
     out = tmp_path / "report"
     result = qa([str(demo["default"]), *map(str, shards), "--out", str(out), "--fail-on", RULES, "--thumbnails", "2"])
     assert result.exit_code == 1, result.output
-    assert "verdict: FAIL (3 of 3 rule(s) broken)" in result.output
+    assert f"verdict: FAIL (0 of {len(DEFAULT_GATES)} default gate(s) broken, 3 of 3 --fail-on rule(s) broken)" in result.output
     summary = load_summary(out)
     broken = {(v["metric"], v["name"]) for r in summary["rules"] for v in r["violations"]}
     assert ("boundary_jump_ratio", "SEAM") in broken
@@ -272,7 +277,10 @@ def test_injected_faults_are_caught_by_their_criterion_and_fail_on(demo, demo_re
     e = sequence(summary, "EMPTY")
     assert e["metrics"]["empty_mask_rate"] == pytest.approx(int(0.3 * 216) / 216)
     empty_ds = next(ds for ds in summary["datasets"] if ds["name"] == "inject/EMPTY")
-    assert len(empty_ds["outliers"]["empty_mask"]) == 20 and all(r["flags"] & FLAG_EMPTY_MASK for r in empty_ds["outliers"]["empty_mask"])
+    # one record per track (the demo has 9, each with some of the 64 lost masks): its largest box
+    records = empty_ds["outliers"]["empty_mask"]
+    assert len(records) == 9 and len({r["track"] for r in records}) == 9
+    assert all(r["flags"] & FLAG_EMPTY_MASK for r in records)
     parse_report(out / "report.html")  # still a valid page, with the broken cells marked
     assert 'class="n bad"' in (out / "report.html").read_text()
 
@@ -393,6 +401,15 @@ def test_reservoir_topk_and_spearman():
     for v in [5, 1, 9, 7, 3, 9]:
         top.push(v, {"v": v})
     assert [r["v"] for r in top.items()] == [9, 9, 7]
+    # one record per key, its best; a key pushed out comes back only with a better record
+    keyed = TopK(3, key=lambda r: r["track"])
+    for v, track in [(5, 1), (9, 1), (7, 2), (1, 3), (8, 1), (6, 4), (2, 3), (4, 5), (10, 3), (9.5, 2)]:
+        keyed.push(v, {"v": v, "track": track})
+    assert [(r["track"], r["v"]) for r in keyed.items()] == [(3, 10), (2, 9.5), (1, 9)]
+    ties = TopK(2, key=lambda r: r["track"])
+    for v, track, n in [(1, 1, "a"), (1, 1, "b"), (1, 2, "c"), (1, 3, "d")]:
+        ties.push(v, {"track": track, "n": n})
+    assert [r["n"] for r in ties.items()] == ["a", "c"]  # ties: first seen
     a, b = np.array([1.0, 2, 2, 5, 3]), np.array([2.0, 1, 4, 4, 9])
     ref = np.corrcoef(pd.Series(a).rank(), pd.Series(b).rank())[0, 1]
     assert spearman(a, b) == pytest.approx(ref)
@@ -416,3 +433,254 @@ def test_disparity_flips_the_geometry_sign(demo, demo_report, tmp_path):
     assert qa_disp.depth_kind == "relative_disparity"
     assert qa_disp.metrics["geometry_corr_median"] == pytest.approx(metric["geometry_corr_median"]) == 1.0
     assert [f["frame"] for f in qa_disp.worst_frames[:1]] == [sequence(demo_report[1], "DEMO-01")["worst_frames"][0]["frame"]]
+
+
+# -- degenerate labels: the default gates (labelgen.health) ------------------------------------------
+
+README_RULES = "empty_mask_rate>0.05,boundary_jump_p95>0.1"  # the README's gate, which passed degenerate labels before
+CLAMP_MM = 6000  # the clamped case: every depth beyond 6 m reads 6 m (most of the demo's people)
+
+
+@pytest.fixture(scope="module")
+def degenerate(demo, tmp_path_factory):
+    """Degenerate labels as a broken teacher makes them: the demo's depth maps edited on disk (all
+    zeros, one constant, clamped at 6 m) and labelled with the `file` teacher, and the demo
+    shard with every track's label frozen at its first value. name -> shard."""
+    root = tmp_path_factory.mktemp("qa_degenerate")
+
+    def relabel(name: str, edit, depth: str = "file") -> Path:
+        data = root / name / "data"
+        shutil.copytree(demo["root"] / "data", data)
+        for png in sorted((data / "train" / "DEMO-01" / "depth").glob("*.png")):
+            raw = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)
+            cv2.imwrite(str(png), edit(raw).astype(np.uint16))
+        run_dataset(data, root / name / "shards", RunConfig(depth=depth, segmenter="file"), progress=False)
+        shard = root / name / "shards" / "DEMO-01.h5"
+        with h5py.File(shard, "r+") as f:
+            f.attrs["sequence"] = name
+        return shard
+
+    def freeze(f):  # every track keeps its first label
+        depth, median, track = f["instances/depth"][()], f["instances/depth_median"][()], f["instances/track_id"][()]
+        for t in np.unique(track):
+            rows = np.flatnonzero(track == t)
+            depth[rows], median[rows] = depth[rows[0]], median[rows[0]]
+        f["instances/depth"][...] = depth
+        f["instances/depth_median"][...] = median
+
+    return {
+        "ZERO": relabel("ZERO", np.zeros_like, "file:kind=pseudo"),  # 0 is a value for pseudo depth
+        "NODEPTH": relabel("NODEPTH", np.zeros_like),  # metric 0 = no reading: no label at all
+        "CONST": relabel("CONST", lambda d: np.full_like(d, 5000)),
+        "CLAMP": relabel("CLAMP", lambda d: np.minimum(d, CLAMP_MM)),
+        "FROZEN": inject(demo["default"], root / "FROZEN.h5", "FROZEN", freeze),
+    }
+
+
+def labels_of(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
+    with h5py.File(path, "r") as f:
+        return f["instances/depth"][()].astype(np.float64), f["instances/track_id"][()], dict(f.attrs)
+
+
+def broken_gates(summary: dict, sequence_name: str) -> set[str]:
+    return {v["metric"] for r in summary["rules"] for v in r["violations"]
+            if r["default_gate"] and v["scope"] == "sequence" and v["name"] == sequence_name}
+
+
+EXPECTED_GATES = {
+    "ZERO": {"teacher_depth_range", "label_spread", "saturated_rate", "constant_track_rate"},
+    "NODEPTH": {"no_depth_rate"},
+    "CONST": {"teacher_depth_range", "label_spread", "saturated_rate", "constant_track_rate"},
+    "CLAMP": {"saturated_rate", "constant_track_rate"},
+    "FROZEN": {"constant_track_rate"},
+}
+
+
+@pytest.mark.parametrize("name", list(EXPECTED_GATES))
+def test_default_gates_fail_degenerate_labels_even_with_fail_on(degenerate, name, tmp_path):
+    out = tmp_path / "report"
+    result = qa([str(degenerate[name]), "--out", str(out), "--fail-on", README_RULES, "--thumbnails", "0"])
+    assert result.exit_code == 1, result.output
+    assert "verdict: FAIL (" in result.output and "default gate(s) broken" in result.output
+    summary = load_summary(out)
+    assert summary["verdict"] == "fail"
+    assert broken_gates(summary, name) == EXPECTED_GATES[name]
+    for metric in EXPECTED_GATES[name]:
+        rule = next(r["rule"] for r in summary["rules"] if r["default_gate"] and r["rule"].startswith(metric))
+        assert f"default gate broken: {rule}: {metric} = " in result.output and f"in sequence {name} " in result.output
+    q = sequence(summary, name)
+    assert q["problems"] and all(f"degenerate labels: {name}: {line}" in result.output for line in q["problems"])
+    # --no-default-gates: the old behaviour, the README's gate passes them (except the metric zeros,
+    # whose masks are all empty: no valid depth in them)
+    old = qa([str(degenerate[name]), "--out", str(tmp_path / "old"), "--fail-on", README_RULES, "--thumbnails", "0",
+              "--no-default-gates"])
+    if name == "NODEPTH":
+        assert old.exit_code == 1 and "rule broken: empty_mask_rate>0.05" in old.output
+    else:
+        assert old.exit_code == 0 and "verdict: PASS" in old.output, old.output
+    old_summary = load_summary(tmp_path / "old")
+    assert old_summary["default_gates"]["applied"] is False
+    assert not any(r["default_gate"] for r in old_summary["rules"])
+
+
+def test_degenerate_values_match_independent_ones(degenerate, demo, tmp_path):
+    out = tmp_path / "report"
+    shards = [demo["default"], *degenerate.values()]
+    result = qa([*map(str, shards), "--out", str(out), "--thumbnails", "0"])
+    assert result.exit_code == 1
+    summary = load_summary(out)
+    m = {name: sequence(summary, name)["metrics"] for name in degenerate}
+    # the teacher's range: the shard's new attributes
+    for name in ("ZERO", "CONST", "CLAMP"):
+        _, _, attrs = labels_of(degenerate[name])
+        assert m[name]["teacher_depth_range"] == pytest.approx(attrs["teacher_depth_max"] - attrs["teacher_depth_min"])
+    assert m["ZERO"]["teacher_depth_range"] == 0.0 and m["CONST"]["teacher_depth_range"] == 0.0
+    assert m["CLAMP"]["teacher_depth_range"] > 1.0
+    assert m["NODEPTH"]["teacher_depth_range"] is None and m["NODEPTH"]["no_depth_rate"] == 1.0  # no finite depth
+    # the clamp: the share of labels equal to the largest one, counted with pandas
+    depth, track, _ = labels_of(degenerate["CLAMP"])
+    assert depth.max() == pytest.approx(CLAMP_MM / 1000, rel=1e-6)  # 6000 mm x 0.001 in float32
+    at_clamp = pd.Series(depth).eq(depth.max()).mean()
+    assert 0.5 < at_clamp < 1.0
+    assert m["CLAMP"]["saturated_rate"] == pytest.approx(at_clamp)
+    assert sequence(summary, "CLAMP")["health"]["saturated_value"] == pytest.approx(CLAMP_MM / 1000)
+    assert any(p.startswith(f"{100 * at_clamp:.0f}% of labels equal the largest label value 6 (a clamp")
+               for p in sequence(summary, "CLAMP")["problems"])
+    const_tracks = pd.Series(depth).groupby(track).agg(lambda v: len(v) >= MIN_TRACK_LABELS and v.max() == v.min())
+    assert m["CLAMP"]["constant_track_rate"] == pytest.approx(const_tracks.mean())
+    # the healthy demo: spread from numpy, nothing saturated or frozen
+    depth, track, attrs = labels_of(demo["default"])
+    p5, median, p95 = np.quantile(depth, [0.05, 0.5, 0.95])
+    healthy = sequence(summary, "DEMO-01")["metrics"]
+    assert healthy["label_spread"] == pytest.approx((p95 - p5) / abs(median))
+    assert healthy["saturated_rate"] == 0.0 and healthy["constant_track_rate"] == 0.0
+    assert healthy["teacher_depth_range"] == pytest.approx(attrs["teacher_depth_max"] - attrs["teacher_depth_min"])
+    assert sequence(summary, "DEMO-01")["problems"] == []
+    assert m["ZERO"]["label_spread"] == 0.0 and m["CONST"]["saturated_rate"] == 1.0 and m["FROZEN"]["constant_track_rate"] == 1.0
+    assert m["FROZEN"]["label_spread"] > 0.1  # frozen tracks still differ from each other
+    # dataset values: the smallest range and spread, the largest saturation, constant tracks pooled
+    ds = next(d for d in summary["datasets"] if d["name"] == "data/train")
+    members = [q["metrics"] for q in ds["sequences"]]
+    assert len(members) == 5  # the demo, ZERO, NODEPTH, CONST, CLAMP (FROZEN is inject/FROZEN)
+    assert ds["metrics"]["teacher_depth_range"] == 0.0
+    assert ds["metrics"]["saturated_rate"] == 1.0 and ds["metrics"]["label_spread"] == 0.0
+    tested = sum(q["health"]["tracks_tested"] for q in ds["sequences"])
+    constant = sum(q["health"]["constant_tracks"] for q in ds["sequences"])
+    assert ds["metrics"]["constant_track_rate"] == pytest.approx(constant / tested)
+    assert {v["name"] for r in summary["rules"] for v in r["violations"] if v["scope"] == "sequence"} == set(degenerate)
+    # the page: the health table, the problems, which rules are default gates
+    html = (out / "report.html").read_text()
+    parse_report(out / "report.html")
+    for words in ("Label health", "Degenerate labels", "default gate", "teacher range", "saturated", "constant tracks",
+                  "all teacher depth is 0", "--no-default-gates"):
+        assert words in html, words
+    for name in ("teacher_depth_range", "label_spread", "saturated_rate", "constant_track_rate"):
+        assert f"<code>{name}</code>" in html, name
+
+
+def test_healthy_labels_pass_the_default_gates(demo, shard_set, tmp_path):
+    result = qa([str(demo["default"]), str(demo["deptr"]), "--out", str(tmp_path / "r"), "--thumbnails", "0"])
+    assert result.exit_code == 0, result.output
+    assert f"verdict: PASS (0 of {len(DEFAULT_GATES)} default gate(s) broken)" in result.output
+    summary = load_summary(tmp_path / "r")
+    assert summary["verdict"] == "pass"
+    assert all(r["checked"] > 0 for r in summary["rules"]), summary["rules"]  # every gate had a value to check
+    assert "degenerate labels" not in result.output
+    # no rules at all: only with --no-default-gates and no --fail-on
+    none = qa([str(demo["default"]), "--out", str(tmp_path / "n"), "--thumbnails", "0", "--no-default-gates"])
+    assert none.exit_code == 0 and "verdict: no rules" in none.output
+    assert load_summary(tmp_path / "n")["verdict"] == "none" and load_summary(tmp_path / "n")["rules"] == []
+
+
+def test_shards_without_the_teacher_range_are_not_checked_for_it(degenerate, tmp_path):
+    """Shards of earlier builds lack teacher_depth_min/max: that gate is not checked, the labels still fail."""
+    old = tmp_path / "OLD.h5"
+    shutil.copy(degenerate["ZERO"], old)
+    with h5py.File(old, "r+") as f:
+        del f.attrs["teacher_depth_min"], f.attrs["teacher_depth_max"]
+        f.attrs["sequence"] = "OLD"
+    result = qa([str(old), "--out", str(tmp_path / "r"), "--thumbnails", "0"])
+    assert result.exit_code == 1
+    assert "default gate teacher_depth_range<=0: not checked" in result.output
+    summary = load_summary(tmp_path / "r")
+    assert sequence(summary, "OLD")["metrics"]["teacher_depth_range"] is None
+    assert broken_gates(summary, "OLD") == {"label_spread", "saturated_rate", "constant_track_rate"}
+    assert any(p.startswith("labels do not vary (spread 0): all 216 usable labels equal 0")
+               for p in sequence(summary, "OLD")["problems"])
+
+
+def test_help_lists_the_default_gates():
+    result = CliRunner().invoke(main, ["qa", "--help"])
+    assert result.exit_code == 0
+    assert "--no-default-gates" in result.output and "Default gates" in result.output
+    for metric, op, threshold in DEFAULT_GATES:
+        assert f"{metric}{op}{threshold:g}" in result.output
+    for name in ("saturated_rate", "label_spread", "constant_track_rate", "teacher_depth_range"):
+        assert name in result.output
+
+
+# -- flagged: empty mask or segmenter fallback, as `labelgen run` counts ------------------------------
+
+
+def test_flagged_rate_counts_empty_masks_and_fallbacks_not_clipped_boxes(shard_set, tmp_path):
+    out = tmp_path / "report"
+    result = qa([str(p) for p in shard_set.shards] + ["--out", str(out), "--thumbnails", "0"])
+    assert result.exit_code == 0, result.output
+    summary = load_summary(out)
+    all_flags = []
+    for path in shard_set.shards:
+        with h5py.File(path, "r") as f:
+            flags = f["instances/flags"][()]
+            name = str(f.attrs["sequence"])
+        all_flags.append(flags)
+        doubtful = (flags & (FLAG_EMPTY_MASK | FLAG_SEGMENTER_FALLBACK)) != 0
+        m = sequence(summary, name)["metrics"]
+        assert m["flagged_rate"] == pytest.approx(doubtful.mean())
+        assert m["clipped_rate"] == pytest.approx(((flags & FLAG_CLIPPED) != 0).mean())
+    pooled = np.concatenate(all_flags)
+    ds = summary["datasets"][0]["metrics"]
+    assert ds["flagged_rate"] == pytest.approx(np.mean((pooled & (FLAG_EMPTY_MASK | FLAG_SEGMENTER_FALLBACK)) != 0))
+    only_clipped = np.mean(pooled == FLAG_CLIPPED)
+    assert only_clipped > 0 and ds["flagged_rate"] < np.mean(pooled != 0)  # clipped alone is not flagged
+    assert "empty mask or segmenter fallback" in summary["metrics"]["flagged_rate"]["description"]
+    assert "clipped_rate" in summary["metrics"]["flagged_rate"]["how"]
+
+
+# -- the outlier galleries: distinct tracks ----------------------------------------------------------
+
+
+def test_outlier_galleries_show_distinct_tracks(demo, tmp_path):
+    from labelgen.qa.metrics import CRITERIA, analyse_shard
+
+    def jumpy(f):  # track 1's label jumps by 3 m every other frame: it holds the largest steps
+        depth, track = f["instances/depth"][()], f["instances/track_id"][()]
+        rows = np.flatnonzero(track == 1)
+        depth[rows[1::2]] += 3.0
+        f["instances/depth"][...] = depth
+        f.attrs["dataset"] = "inject/JUMPY"
+
+    shards = [inject(demo["default"], tmp_path / f"{n}.h5", n, jumpy) for n in ("JUMPY-A", "JUMPY-B")]
+    # without one record per track, track 1 would fill the gallery
+    df, _ = read_table(shards[0])
+    steps = [(d, t) for t, g in df.sort_values("frame").groupby("track_id")
+             for d in np.abs(np.diff(g["norm"].to_numpy()))]
+    top = sorted(steps, key=lambda s: -s[0])[:20]
+    assert sum(t == 1 for _, t in top) >= 15
+    qa_a, _ = analyse_shard(shards[0])
+    for name in CRITERIA:
+        tracks = [r["track"] for r in qa_a.outliers[name]]
+        assert len(tracks) == len(set(tracks)), (name, tracks)
+    temporal = qa_a.outliers["temporal_step"]
+    assert temporal[0]["track"] == 1 and len(temporal) == 9  # each of the 9 tracks once, track 1 first
+    assert temporal[0]["value"] == pytest.approx(max(d for d, t in steps if t == 1), rel=1e-5)
+    # the dataset level: at most one record per (sequence, track)
+    out = tmp_path / "report"
+    result = qa([*map(str, shards), "--out", str(out), "--thumbnails", "2"])
+    assert result.exit_code == 0, result.output
+    ds = next(d for d in load_summary(out)["datasets"] if d["name"] == "inject/JUMPY")
+    for name, records in ds["outliers"].items():
+        keys = [(r["sequence"], r["track"]) for r in records]
+        assert len(keys) == len(set(keys)), (name, keys)
+    worst = ds["outliers"]["temporal_step"]
+    assert {(r["sequence"], r["track"]) for r in worst[:2]} == {("JUMPY-A", 1), ("JUMPY-B", 1)}
+    assert len(worst) == 18
