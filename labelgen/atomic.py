@@ -162,14 +162,18 @@ _own_lock = threading.Lock()
 
 def check_output_file(path: Path, option: str, suffix: str) -> None:
     """A ConfigError, before any work, unless ``path`` can be written as a ``suffix`` file: it must end
-    in ``suffix`` (whose format it will hold), not be a folder, and its folder must exist and be writable."""
+    in ``suffix`` (whose format it will hold) and not be a folder; its folder is created if needed
+    and must be writable."""
+    path = Path(path)
     if path.suffix.lower() != suffix:
         raise ConfigError(f"{option} {path}: the file is written as {suffix[1:].upper()}; give a name ending in {suffix}")
     if path.is_dir():
         raise ConfigError(f"{option} {path}: is a folder, not a file")
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise ConfigError(f"{option} {path}: its folder {folder} does not exist")
+    folder = path.parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"{option} {path}: cannot create its folder {folder}: {exc.strerror or exc}") from None
     if not os.access(folder, os.W_OK | os.X_OK):
         raise ConfigError(f"{option} {path}: cannot write in its folder {folder}")
 

@@ -419,6 +419,8 @@ def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, k
         if result.status != "done":
             color = "red" if result.status == "failed" else "yellow"
             click.secho(f"{result.status:<8} {result.name}: {result.reason}", fg=color)
+        for warning in result.warnings:
+            click.secho(f"warning  {result.name}: degenerate labels: {warning}", fg="yellow")
     click.echo(
         f"sequences: {summary.count('done')} done, {summary.count('skipped')} skipped, {summary.count('failed')} failed; "
         f"{summary.frames} frames, {summary.instances} instances, {summary.flagged} flagged ({FLAGGED_MEANING}) -> {out_dir}"
@@ -550,7 +552,7 @@ def validate(shards: tuple[Path, ...], deep: bool) -> None:
                    "with stand-ins (random-weight VDA, exact masks), as the DepTR-MOT trainer reads it.")
 @click.option("--frames", "num_frames", type=click.IntRange(min=1), default=None,
               help="Frames of the synthetic sequence [default: 24; deptr-mot: 12].")
-@click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0), help="Random seed of the synthetic scene (and of the random VDA weights).")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0), help="Random seed of the synthetic scene.")
 def demo(out_dir: Path, profile: str, num_frames: int | None, seed: int) -> None:
     """The embedded default job, offline.
 

@@ -92,12 +92,12 @@ class DeptrDemo:
 
 
 def run_deptr_demo(out_dir: Path, num_frames: int = 12, seed: int = 0, progress: bool = True) -> DeptrDemo:
-    """Label a small synthetic sequence with the deptr-mot profile into ``out_dir/shards`` with the
-    stand-ins :data:`DEPTR_DEPTH` (seeded by ``seed``) and :data:`DEPTR_SEGMENTER`, at the native
+    """Label a small synthetic sequence (scene ``seed``) with the deptr-mot profile into ``out_dir/shards``
+    with the stand-ins :data:`DEPTR_DEPTH` (its default weights seed) and :data:`DEPTR_SEGMENTER`, at the native
     trainer input (fast on a CPU); returns what the shard holds."""
     out_dir = Path(out_dir)
     seq_dir = make_demo_sequence(out_dir / "data", num_frames=num_frames, width=160, height=120, num_people=6, seed=seed)
-    config = RunConfig(profile="deptr-mot", depth=f"{DEPTR_DEPTH}:seed={seed}", segmenter=DEPTR_SEGMENTER,
+    config = RunConfig(profile="deptr-mot", depth=DEPTR_DEPTH, segmenter=DEPTR_SEGMENTER,
                        trainer_inputs=("native",))
     run_dataset(out_dir / "data", out_dir / "shards", config, progress=progress, force=True, keep_going=False)
     path = out_dir / "shards" / f"{seq_dir.name}.h5"

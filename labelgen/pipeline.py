@@ -149,6 +149,8 @@ class SequenceResult:
     # Why a shard already on disk was redone: "config" (written with another configuration),
     # "inputs" (its inputs changed), "invalid" (unreadable, incomplete, another schema); "" if none.
     replaced: str = ""
+    # Degenerate labels the shard holds (labelgen.health: a constant teacher, a clamp, frozen tracks).
+    warnings: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -402,7 +404,7 @@ def label_sequence(
         )
         return SequenceResult(
             seq.name, "done", path=out_path, frames=seq.num_frames, instances=instances,
-            flagged=flagged, seconds=time.perf_counter() - started,
+            flagged=flagged, seconds=time.perf_counter() - started, warnings=label_warnings(out_path),
         )
     window, stride, policy = check_window(depth_teacher, config.window, config.stride)
     from labelgen import engine
@@ -435,8 +437,23 @@ def label_sequence(
     instances, flagged = totals.instances, totals.flagged
     return SequenceResult(
         seq.name, "done", path=out_path, frames=seq.num_frames, instances=instances,
-        flagged=flagged, seconds=time.perf_counter() - started,
+        flagged=flagged, seconds=time.perf_counter() - started, warnings=label_warnings(out_path),
     )
+
+
+def label_warnings(path: Path) -> list[str]:
+    """What is degenerate about the labels of the shard just written (:mod:`labelgen.health`, the
+    definition ``labelgen qa``'s default gates use): one line each, empty when healthy."""
+    from labelgen.health import label_health, usable_labels
+    from labelgen.shard.reader import open_shard
+
+    with open_shard(path) as shard:
+        inst = shard.instances
+        usable = usable_labels(inst["depth"], inst["flags"], empty_is_placeholder=shard.profile == PROFILE)
+        attrs = shard.attrs
+        teacher_range = (attrs.get("teacher_depth_min"), attrs.get("teacher_depth_max"))
+        health = label_health(inst["depth"], usable, inst["track_id"], teacher_range)
+    return health.problems()
 
 
 def run_dataset(
@@ -685,6 +702,8 @@ def _label_job(
             "done %s: %d frames, %d instances (%d flagged) in %.1fs",
             seq.name, result.frames, result.instances, result.flagged, result.seconds,
         )
+        for warning in result.warnings:
+            log.warning("%s: degenerate labels: %s", seq.name, warning)
     except ConfigError:
         raise
     except LabelgenError as exc:

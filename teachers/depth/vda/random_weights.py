@@ -26,7 +26,8 @@ class RandomVideoDepthAnything(VideoDepthAnythingTeacher):
     stand_in = True
     options: ClassVar[Mapping[str, Option]] = {
         key: opt for key, opt in VideoDepthAnythingTeacher.options.items() if key not in ("checkpoint", "metric")
-    } | {"seed": Option(int, 0, "seed of the random weights (the same seed gives the same network)", min=0)}
+    } | {"seed": Option(int, 1, "seed of the random weights (the same seed gives the same network; seeds 0 and 4 give "
+                                 "an all-zero depth, the head's final ReLU)", min=0)}
 
     def _build_model(self) -> "VideoDepthAnything":
         import torch

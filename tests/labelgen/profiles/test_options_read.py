@@ -82,10 +82,11 @@ def test_every_profile_reads_only_options_it_names():
     (["--profile", "deptr-mot", "--trainer-input", "99999x99999"],
      "trainer input '99999x99999' is too large: at most 8192 pixels a side and 16.8 MP"),
     (["--summary-json", "{tmp}/run.txt"], "--summary-json {tmp}/run.txt: the file is written as JSON; give a name ending in .json"),
-    (["--summary-json", "{tmp}/missing/run.json"], "--summary-json {tmp}/missing/run.json: its folder {tmp}/missing does not exist"),
+    (["--summary-json", "{tmp}/a-file/run.json"], "--summary-json {tmp}/a-file/run.json: cannot create its folder {tmp}/a-file"),
 ])
 def test_values_outside_their_meaning_are_one_line_before_anything_loads(demo_root, tmp_path, args, message):
     args = [a.replace("{tmp}", str(tmp_path)) for a in args]
+    (tmp_path / "a-file").write_text("a file where a folder would go")
     out = tmp_path / "out"
     res = CliRunner().invoke(main, ["run", str(demo_root), "--out", str(out), "--depth", "file", "--segmenter", "box", *args])
     assert res.exit_code == 2, res.output
