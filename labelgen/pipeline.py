@@ -14,7 +14,7 @@ import tempfile
 import time
 from dataclasses import MISSING, asdict, dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Mapping
 
 import numpy as np
 
@@ -129,6 +129,16 @@ class RunConfig:
             "box_filter": self.box_filter.describe(),
         }
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+
+def check_features(features: tuple[str, ...], teacher: str, offered: Mapping[str, float]) -> None:
+    """A ConfigError naming --features unless the depth teacher ``teacher`` offers each of ``features``."""
+    unknown = [name for name in features if name not in offered]
+    if unknown:
+        raise ConfigError(
+            f"--features {','.join(features)}: depth teacher '{teacher}' offers no feature {', '.join(unknown)}; "
+            f"it offers: {', '.join(offered) or 'none'}"
+        )
 
 
 def _hashed_options(cls: type, options: dict) -> dict[str, str]:
@@ -513,6 +523,8 @@ def run_dataset(
         raise ConfigError(f"decode_workers (--decode-workers) {decode_workers!r}: must be a whole number >= 0 (0: no threads)")
     given = [name for name, value, default in (("labels_on", labels_on, "auto"),) if value != default]
     check_options_read(get_profile(config.profile), all_profiles(), config, given)
+    depth_cls, depth_opts = registry.resolve(registry.DEPTH, config.depth)
+    check_features(config.features, depth_cls.name, depth_cls.resolve(depth_opts).features)  # type: ignore[attr-defined]
     ray_options = executors.RayOptions(ray_address, workers, gpus_per_worker)
     executors.check_executor(executor, device, ray_options)
     if shard is not None:

@@ -127,10 +127,13 @@ class _FeatureDepth(FileDepth):
         return DepthPrediction(base.depth, base.kind, {"code": FeatureMap(data, 8.0)} if features else {})
 
 
-def test_features_are_stored_per_frame_as_float16(demo_root, tmp_path):
+def test_features_are_stored_per_frame_as_float16(demo_root, tmp_path, monkeypatch):
+    monkeypatch.setitem(registry._ENTRIES, (registry.DEPTH, "feature-code"),
+                        registry.Entry("feature-code", registry.DEPTH, "test_pipeline:_FeatureDepth"))
     seq = Sequence.open(demo_root / "train" / "DEMO-01")
-    teacher = _FeatureDepth(**registry.resolve("depth", "file")[1])
-    label_sequence(seq, teacher, registry.build_segmenter("box"), RunConfig(window=4, stride=3, features=("code",)), tmp_path / "f.h5")
+    teacher = registry.build_depth("feature-code")
+    config = RunConfig(depth="feature-code", window=4, stride=3, features=("code",))
+    label_sequence(seq, teacher, registry.build_segmenter("box"), config, tmp_path / "f.h5")
     assert validate_shard(tmp_path / "f.h5") == []
     with h5py.File(tmp_path / "f.h5") as f:
         ds = f["features/code"]

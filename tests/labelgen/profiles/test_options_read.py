@@ -119,3 +119,14 @@ def test_filters_that_leave_nothing_to_label_exit_2_unless_allowed(mot17_mini, t
 def test_an_empty_job_array_task_is_not_an_error(demo_root, tmp_path):
     summary = run_dataset(demo_root, tmp_path / "out", RunConfig(depth="file", segmenter="box"), shard=(1, 2), progress=False)
     assert summary.results == []
+
+
+def test_features_the_teacher_lacks_are_refused_before_anything_runs(demo_root, tmp_path):
+    res = CliRunner().invoke(main, ["run", str(demo_root), "--out", str(tmp_path / "out"), "--depth", "vda-random",
+                                    "--features", "layer_2,layer_9"])
+    assert res.exit_code == 2
+    assert res.output.strip().splitlines()[-1] == (
+        "error: --features layer_2,layer_9: depth teacher 'vda-random' offers no feature layer_9; it offers: "
+        "layer_1, layer_2, layer_3, layer_4"
+    )
+    assert not (tmp_path / "out").exists()
