@@ -18,7 +18,7 @@ from pathlib import Path
 import h5py
 import torch
 
-from labelgen.pipeline import RunConfig, run_dataset
+from labelgen.pipeline import RunConfig, run_dataset, DeptrMotProfile
 from teachers.depth.vda.model import VideoDepthAnything
 
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "MOT17-mini"
@@ -42,10 +42,7 @@ def main() -> None:
         print("Video Depth Anything ViT-S with RANDOM weights (a stand-in: byte counts do not depend on weights)")
         print(f"{'input':<10} {'dtype':<8} {'layer':<8} {'raw B/frame':>12} {'loss-ready B/frame':>19} {'ratio':>6}")
         for dtype in args.dtypes.split(","):
-            config = RunConfig(
-                depth=f"vda:checkpoint={checkpoint}", segmenter="ellipse", profile="deptr-mot", clip_length=4,
-                clip_interval=1, trainer_inputs=tuple(args.inputs.split(",")), feature_format="both", feature_dtype=dtype,
-            )
+            config = RunConfig(depth=f"vda:checkpoint={checkpoint}", segmenter="ellipse", feature_dtype=dtype, profile=DeptrMotProfile(clip_length=4, clip_interval=1, trainer_inputs=tuple(args.inputs.split(",")), feature_format="both"))
             start = time.perf_counter()
             summary = run_dataset(args.data, Path(tmp) / dtype, config, progress=False, keep_going=False)
             seconds = time.perf_counter() - start

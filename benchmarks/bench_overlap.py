@@ -50,7 +50,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from labelgen.mot import Sequence as MotSequence  # noqa: E402
-from labelgen.pipeline import RunConfig, label_sequence  # noqa: E402
+from labelgen.pipeline import RunConfig, label_sequence  # noqa: E402, DefaultProfile
 from teachers.base import (  # noqa: E402
     DepthKind, DepthPrediction, DepthTeacher, FeatureMap, MaskSet, SegmentRequest, Segmenter, WindowInput, place,
 )
@@ -266,7 +266,7 @@ def label_once(seq: MotSequence, out: Path, depth_ms: float, seg_ms: float, over
     accelerator = SimulatedAccelerator(streams=not args.one_queue)
     depth = SimulatedDepth(accelerator, depth_ms, args.window, args.teacher_features)
     segmenter = SimulatedSegmenter(accelerator, seg_ms)
-    config = RunConfig(window=args.window, stride=args.stride, features=tuple(FEATURES))
+    config = RunConfig(features=tuple(FEATURES), profile=DefaultProfile(window=args.window, stride=args.stride))
     kwargs = {"overlap": overlap} if has_engine_choice() else {}
     try:
         with _maybe_profile(profile, f"{'overlapped' if overlap else 'serial'} {depth_ms:g}+{seg_ms:g} ms"):

@@ -243,7 +243,7 @@ def pipeline_rows(sizes: Sizes, device: str, tmp: Path, smoke: bool, repeats: in
     from labelgen.labels import compute_labels
     from labelgen.labels_torch import compute_labels_torch
     from labelgen.mot import Sequence
-    from labelgen.pipeline import RunConfig, label_sequence
+    from labelgen.pipeline import RunConfig, label_sequence, DefaultProfile
     from labelgen.windows import plan_label_windows
     from teachers.base import MaskSet, WindowInput
     from teachers.segment.sam2 import Sam2Segmenter
@@ -393,14 +393,14 @@ def pipeline_rows(sizes: Sizes, device: str, tmp: Path, smoke: bool, repeats: in
         segmenter = segmenters.get(sizes.sam_batch)
         if depth is None or segmenter is None:
             raise RuntimeError("needs the vda and sam2 teachers")
-        config = RunConfig(depth=f"vda:checkpoint={checkpoint}", segmenter=f"sam2:model={model_dir}",
-                           window=sizes.window, stride=sizes.stride, features=FEATURES)
+        config = RunConfig(depth=f"vda:checkpoint={checkpoint}", segmenter=f"sam2:model={model_dir}", features=FEATURES,
+                           profile=DefaultProfile(window=sizes.window, stride=sizes.stride, labels_on=labels_on))
         out = tmp / f"shards-{labels_on}"
         out.mkdir(exist_ok=True)
         shards[labels_on] = out / "GPU-CHECK-01.h5"
         gpu.reset()
         start = time.perf_counter()
-        result = label_sequence(seq, depth, segmenter, config, shards[labels_on], labels_on=labels_on)
+        result = label_sequence(seq, depth, segmenter, config, shards[labels_on])
         gpu.sync()
         seconds = time.perf_counter() - start
         fps = sizes.frames / seconds

@@ -29,7 +29,7 @@ from torch.utils.data import DataLoader
 
 from labelgen.alignment import depth_target_loss
 from labelgen.integrations.deptr import DeptrBatch, DeptrClipDataset, alignment_loss_from_ready, collate
-from labelgen.pipeline import RunConfig, run_dataset
+from labelgen.pipeline import RunConfig, run_dataset, DeptrMotProfile
 from labelgen.synthetic import make_demo_sequence
 
 DETECTOR_CHANNELS = 256  # D-FINE's decoder memory maps, strides 8 / 16 / 32
@@ -65,7 +65,7 @@ def prepare(args: argparse.Namespace) -> None:
 
 def label(args: argparse.Namespace) -> Path:
     """The deptr-mot shard of the synthetic sequence (random-weight VDA, the ``file`` segmenter); returns its path."""
-    config = RunConfig(profile="deptr-mot", depth=f"vda-random:seed={args.seed}", segmenter="file", trainer_inputs=("native",))
+    config = RunConfig(depth=f"vda-random:seed={args.seed}", segmenter="file", profile=DeptrMotProfile(trainer_inputs=("native",)))
     summary = run_dataset(args.out / "data", args.out / "shards", config, progress=False, keep_going=False, force=True)
     result = summary.results[0]
     print(f"labelled {result.name}: {result.frames} frames, {result.instances} boxes -> {result.path}")

@@ -12,11 +12,11 @@ import click
 
 from labelgen import __version__
 from labelgen.cli_consume import export_coco_command, preview_command, qa_command, shard_paths
+from labelgen.cli_options import box_filter, count, filter_options, names
+from labelgen.cli_run import run_command
 from labelgen.errors import LabelgenError
 from labelgen.labels import FLAGGED_MEANING
-from labelgen.profiles import PROFILES
-from labelgen.profiles.default import LABELS_ON
-from labelgen.shard.writer import COMPRESSIONS, FEATURE_DTYPES
+from labelgen.profiles import profile_names
 
 log = logging.getLogger("labelgen")
 
@@ -86,11 +86,6 @@ class _Group(click.Group):
                 ctx.exit(EXIT_USAGE)
 
 
-def _count(n: int, noun: str) -> str:
-    """``1 window``, ``3 windows``."""
-    return f"{n} {noun}{'' if n == 1 else 's'}"
-
-
 def _setup_logging(verbose: int, quiet: bool) -> None:
     level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO)
     logging.basicConfig(level=level, format="%(levelname)s %(message)s", stream=sys.stderr, force=True)
@@ -120,68 +115,9 @@ def main(verbose: int, quiet: bool) -> None:
     _setup_logging(verbose, quiet)
 
 
-def _filter_options(fn):
-    """The ingestion options shared by ``datasets`` and ``run``."""
-    options = [
-        click.option("--seqmap", type=click.Path(path_type=Path), help="TrackEval seqmap (header 'name', one sequence per line)."),
-        click.option("--sequences", help="Comma-separated sequence names to restrict to."),
-        click.option("--keep-ignored", is_flag=True, help="Keep gt rows with flag 0 (dropped by default)."),
-        click.option("--classes", help="Comma-separated class ids to keep (default: all; MOT17 1 = pedestrian)."),
-        click.option("--min-visibility", type=float, default=0.0, show_default=True, help="Drop boxes less visible than this."),
-        click.option("--min-size", type=float, default=0.0, show_default=True, help="Drop boxes narrower or shorter than this (pixels, after clipping)."),
-        click.option("--strict", is_flag=True, help="Fail on any data problem (e.g. seqLength beyond the images on disk) instead of reporting it."),
-        # Not passed to the command: _box_filter reads it from the context, so each command's signature stays.
-        click.option("--gt-columns", type=click.IntRange(6, 9), default=9, show_default=True, expose_value=False,
-                     callback=_remember_gt_columns,
-                     help="Accept gt.txt files with as few as N columns (6: frame,id,x,y,w,h, as in det-style or "
-                          "truncated exports; 7: + flag; 8: + class), reading the missing flag, class and visibility "
-                          "as 1. By default a gt.txt line needs the 9 MOT columns (MOT15-style 10 work too) and a "
-                          "shorter one is an error naming the file and line."),
-    ]
-    for option in reversed(options):
-        fn = option(fn)
-    return fn
-
-
-_GT_COLUMNS_KEY = "labelgen.gt_columns"
-
-
-def _remember_gt_columns(ctx: click.Context, param: click.Parameter, value: int) -> int:
-    ctx.meta[_GT_COLUMNS_KEY] = value
-    return value
-
-
-def _box_filter(keep_ignored: bool, classes: str | None, min_visibility: float, min_size: float,
-                gt_columns: int | None = None):
-    """The BoxFilter of the ingestion options; ``gt_columns`` defaults to the command's --gt-columns."""
-    from labelgen.errors import ConfigError
-    from labelgen.mot import BoxFilter
-
-    try:
-        wanted = frozenset(int(c) for c in classes.split(",")) if classes else None
-    except ValueError:
-        raise ConfigError(f"--classes expects comma-separated integers, got {classes!r}") from None
-    if gt_columns is None:
-        ctx = click.get_current_context(silent=True)
-        gt_columns = ctx.meta.get(_GT_COLUMNS_KEY, 9) if ctx is not None else 9
-    return BoxFilter(keep_ignored, wanted, min_visibility, min_size, gt_columns)
-
-
-def _given(ctx: click.Context) -> list[str]:
-    """The parameters of ``ctx``'s command given on the command line (or in the environment)."""
-    from click.core import ParameterSource
-
-    given = (ParameterSource.COMMANDLINE, ParameterSource.ENVIRONMENT)
-    return [p.name for p in ctx.command.params if p.name and ctx.get_parameter_source(p.name) in given]
-
-
-def _names(text: str | None) -> list[str] | None:
-    return [s.strip() for s in text.split(",") if s.strip()] if text else None
-
-
 @main.command()
 @click.argument("root", type=click.Path(path_type=Path))
-@_filter_options
+@filter_options
 @click.option("--check-images", is_flag=True,
               help="Decode every image (default: only each sequence's first) and report the unreadable, corrupt, "
                    "truncated or mis-sized ones (--strict: an error, exit 2).")
@@ -203,10 +139,10 @@ def datasets(root: Path, seqmap, sequences, keep_ignored, classes, min_visibilit
     from labelgen.mot import Sequence, discover
     from labelgen.mot.check import check_images as check
 
-    flt = _box_filter(keep_ignored, classes, min_visibility, min_size)
+    flt = box_filter(keep_ignored, classes, min_visibility, min_size)
     progress = check_images and sys.stderr.isatty()
     summaries = []
-    for path in discover(root, seqmap, _names(sequences)):
+    for path in discover(root, seqmap, names(sequences)):
         seq = Sequence.open(path, flt, strict=strict)
         info = seq.summary()
         checked = seq.num_frames if check_images else min(1, seq.num_frames)
@@ -311,138 +247,6 @@ def teachers() -> None:
 
 
 @main.command()
-@click.argument("root", type=click.Path(path_type=Path))
-@click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path), help="Output folder: one <sequence>.h5 per sequence.")
-@click.option("--depth", default="groundplane", show_default=True, help="Depth teacher spec: NAME[:key=value,...] (see `labelgen teachers`: built-ins and installed plugins), "
-                   "or any DepthTeacher class by module path: package.module:Class[:key=value,...] (a name with a '.' is a "
-                   "module path, the class follows the first ':', options the second).")
-@click.option("--segmenter", default="occluder", show_default=True, help="Segmenter spec: NAME[:key=value,...], or any Segmenter class by module path: "
-                   "package.module:Class[:key=value,...] (as --depth).")
-@click.option("--window", type=int, default=8, show_default=True, help="Frames per depth-teacher window (B).")
-@click.option("--stride", type=int, default=4, show_default=True, help="Frames between window starts (S). Per-frame stand-ins (--depth file, groundplane) run windows side by side (S = B): overlap would only repeat their work.")
-@click.option("--features", help="Comma-separated teacher feature maps to store (e.g. layer_2,layer_3,layer_4).")
-@click.option("--save-depth", is_flag=True, help="Also store the stitched depth map of every frame (float16).")
-@click.option("--keep-overlaps", is_flag=True, help="Let overlapping masks share pixels (default: the nearest instance takes them).")
-@click.option("--device", default="cpu", show_default=True, type=click.Choice(["cpu", "cuda"]), help="Where teachers run.")
-@click.option("--depth-compression", default="gzip", show_default=True, type=click.Choice(COMPRESSIONS), help="HDF5 compression of --save-depth maps (gzip and lzf need no plugin).")
-@click.option("--feature-compression", default="none", show_default=True, type=click.Choice(COMPRESSIONS), help="HDF5 compression of feature maps (float16 features barely compress; gzip reads ~10x slower).")
-@click.option("--feature-dtype", default="float16", show_default=True, type=click.Choice(FEATURE_DTYPES),
-              help="Storage type of feature maps; readers decode every one to float32 (schemas/shard_v2.md, 'Feature "
-                   "encodings'). float32: exact teacher output, twice the bytes; bfloat16: float32's range, 2^-8 relative "
-                   "error, in a uint16 dataset; int8: half of float16's bytes, symmetric per (frame, channel) with a float32 "
-                   "scale beside the data (per-token cosine to float32 >= 0.9999 on VDA-S maps).")
-@click.option("--decode-workers", type=click.IntRange(min=0), default=2, show_default=True, help="Threads decoding the next window's images while the teacher runs (0: none).")
-@click.option("--labels-on", default="auto", show_default=True, type=click.Choice(LABELS_ON),
-              help="Where the per-instance labels are computed. host: numpy on the CPU. device: torch on the depth "
-                   "teacher's device, where its depth and the segmenter's masks stay (only labels, features and "
-                   "--save-depth maps are copied back). auto: device with --device cuda, else host. Both give the "
-                   "same labels to float rounding (1e-5). Default profile only.")
-@click.option("--profile", default="default", show_default=True, type=click.Choice(PROFILES),
-              help="Whose conventions the supervision follows. default: labelgen's B/S windows stitched into one depth "
-                   "per frame, official VDA preprocessing, masks cut to their box. deptr-mot: exactly what the DepTR-MOT "
-                   "training code computes online, per training clip (see README, 'Profiles').")
-@click.option("--clip-length", type=int, default=4, show_default=True, help="deptr-mot: frames per training clip (L, the trainer's window_len).")
-@click.option("--clip-interval", type=int, default=2, show_default=True, help="deptr-mot: frame positions between a clip's frames (K, window_interval).")
-@click.option("--trainer-input", "trainer_inputs", default="480x2048,native", show_default=True,
-              help="deptr-mot: comma-separated trainer input sizes, HxW or 'native' (the authors train epochs 0-71 at 480x2048, 72-79 native).")
-@click.option("--feature-format", default="loss-ready", show_default=True, type=click.Choice(["loss-ready", "raw", "both"]),
-              help="deptr-mot: store features resampled for the alignment loss (loss-ready, ~2.6x smaller at 480x2048), raw, or both.")
-@click.option("--force", is_flag=True, help="Redo shards that are already complete with the same configuration and inputs.")
-@click.option("--verify-images", is_flag=True,
-              help="Also hash the contents of every image (and of file teachers' per-sequence files) to decide whether a "
-                   "shard is current; by default their names, sizes and modification times decide.")
-@click.option("--wait", "wait_for_locks", is_flag=True,
-              help="Wait for shards another labelgen run is writing (default: skip them with a message naming that run).")
-@click.option("--summary-json", type=click.Path(dir_okay=False, path_type=Path), help="Also write the run summary as JSON here (checked before labelling starts).")
-@click.option("--allow-empty", is_flag=True, help="Accept a run with nothing to label (no gt, or filters that keep no box): exit 0 instead of 2.")
-@click.option("--shard", "shard", metavar="I/N",
-              help="Label only task I's share of N (0-based: 0/N .. N-1/N cover every sequence once, balanced by frames), "
-                   "for job arrays: Slurm --array=0-<N-1> with --shard $SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT.")
-@click.option("--executor", default="local", show_default=True, type=click.Choice(["local", "ray"]),
-              help="local: sequences one after another in this process. ray: on Ray actors, one per GPU (or --workers "
-                   "CPU actors), longest sequences first, each actor writing its shards (needs: pip install \"labelgen[ray]\").")
-@click.option("--ray-address", metavar="ADDR",
-              help="ray: the cluster to use ('auto': the running one, or host:port); default $RAY_ADDRESS if set, else a new local instance.")
-@click.option("--workers", type=int, help="ray: number of actors (default: one per GPU with --device cuda, else one per CPU).")
-@click.option("--gpus-per-worker", type=float, help="ray: GPUs per actor with --device cuda (default 1; 0.5 puts two actors on a GPU).")
-@_filter_options
-def run(root, out_dir, depth, segmenter, window, stride, features, save_depth, keep_overlaps, device,
-        depth_compression, feature_compression, feature_dtype, decode_workers, labels_on, profile, clip_length, clip_interval, trainer_inputs,
-        feature_format, force, verify_images, wait_for_locks, summary_json, allow_empty, shard, executor, ray_address, workers,
-        gpus_per_worker, seqmap, sequences, keep_ignored, classes, min_visibility, min_size, strict) -> None:
-    """Write soft depth labels (and teacher features) for every sequence under ROOT.
-
-    Sequences without gt (test splits) are skipped with a message. A shard on disk is skipped
-    when it is complete and valid, with the same configuration and the same inputs (gt.txt,
-    seqinfo.ini, the image list, the teachers' checkpoints and files, the source folder);
-    otherwise it is redone and the log says what changed (--force redoes every shard). Shards
-    are written under a temporary name and renamed only when complete, one writer at a time:
-    a shard another run is writing is skipped with a message, or waited for with --wait. Two
-    sequences of one name in two splits are an error (label each split into its own --out).
-    """
-    from labelgen.executors import parse_shard
-    from labelgen.pipeline import RunConfig, run_dataset, summary_dict
-    from labelgen.profiles import all_profiles, check_options_read, get_profile
-
-    shard = parse_shard(shard) if shard is not None else None
-    if summary_json is not None:
-        from labelgen.atomic import check_output_file
-
-        check_output_file(summary_json, "--summary-json", ".json")
-    config = RunConfig(
-        depth=depth,
-        segmenter=segmenter,
-        window=window,
-        stride=stride,
-        features=tuple(_names(features) or ()),
-        save_depth=save_depth,
-        keep_overlaps=keep_overlaps,
-        depth_compression=depth_compression,
-        feature_compression=feature_compression,
-        feature_dtype=feature_dtype,
-        box_filter=_box_filter(keep_ignored, classes, min_visibility, min_size),
-        profile=profile,
-        clip_length=clip_length,
-        clip_interval=clip_interval,
-        trainer_inputs=tuple(_names(trainer_inputs) or ()),
-        feature_format=feature_format,
-    )
-    check_options_read(get_profile(profile), all_profiles(), config, _given(click.get_current_context()))
-    summary = run_dataset(
-        root, out_dir, config, device=device, seqmap=seqmap, sequences=_names(sequences),
-        strict=strict, force=force, decode_workers=decode_workers, progress=sys.stderr.isatty() or log.isEnabledFor(logging.INFO),
-        verify_images=verify_images, wait_for_locks=wait_for_locks, shard=shard, executor=executor,
-        ray_address=ray_address, workers=workers, gpus_per_worker=gpus_per_worker, labels_on=labels_on,
-        allow_empty=allow_empty,
-    )
-    for result in summary.results:
-        if result.status != "done":
-            color = "red" if result.status == "failed" else "yellow"
-            click.secho(f"{result.status:<8} {result.name}: {result.reason}", fg=color)
-        for warning in result.warnings:
-            click.secho(f"warning  {result.name}: degenerate labels: {warning}", fg="yellow")
-    click.echo(
-        f"sequences: {summary.count('done')} done, {summary.count('skipped')} skipped, {summary.count('failed')} failed; "
-        f"{summary.frames} frames, {summary.instances} instances, {summary.flagged} flagged ({FLAGGED_MEANING}) -> {out_dir}"
-    )
-    for why, what in (
-        ("config", "written with another configuration"),
-        ("inputs", "whose inputs changed"),
-        ("invalid", "that were incomplete, invalid or from an older labelgen"),
-    ):
-        if summary.replaced(why):
-            verb = "replaced" if why == "config" else "redid"
-            click.secho(f"{verb} {summary.replaced(why)} shard(s) {what} (see the log for each)", fg="yellow" if why == "config" else None)
-    if summary_json:
-        from labelgen.atomic import atomic_write
-
-        with atomic_write(summary_json) as partial:
-            partial.write_text(json.dumps(summary_dict(summary), indent=2))
-    if summary.count("failed"):
-        sys.exit(1)
-
-
-@main.command()
 @click.argument("shard", type=click.Path(exists=True, path_type=Path))
 def inspect(shard: Path) -> None:
     """Print a summary of SHARD: provenance, sizes, label statistics, flags."""
@@ -456,16 +260,16 @@ def inspect(shard: Path) -> None:
         inst = s.instances
         click.secho(f"{shard}  (schema v{a.get('schema_version')}, labelgen {a.get('labelgen_version')})", bold=True)
         click.echo(f"  sequence     {a.get('sequence')}  ({a.get('dataset')})  {a.get('image_size')[0]}x{a.get('image_size')[1]}")
-        if s.profile == "deptr-mot":
+        if s.has_clips:
             clips = s.clip_rows
             click.echo(
-                f"  frames       {s.num_frames}; profile deptr-mot: {clips.shape[0]} clips of {a.get('clip_length')} frames "
+                f"  frames       {s.num_frames}; profile {s.profile}: {clips.shape[0]} clips of {a.get('clip_length')} frames "
                 f"{a.get('clip_interval')} apart"
             )
         else:
             click.echo(
                 f"  frames       {s.num_frames}, window {a.get('window')} stride {a.get('stride')}, "
-                f"{_count(len(a.get('window_scale', [])), 'window')} (profile {s.profile})"
+                f"{count(len(a.get('window_scale', [])), 'window')} (profile {s.profile})"
                 + (f", labels computed on {a['label_device']}" if "label_device" in a else "")
             )
         for role in ("depth", "segmenter"):
@@ -547,7 +351,7 @@ def validate(shards: tuple[Path, ...], deep: bool) -> None:
 @main.command()
 @click.option("--out", "out_dir", default="demo_out", show_default=True, type=click.Path(path_type=Path),
               help="Where the sample and its shards go (--profile deptr-mot: OUT/deptr-mot/).")
-@click.option("--profile", default="default", show_default=True, type=click.Choice(PROFILES),
+@click.option("--profile", default="default", show_default=True, type=click.Choice(profile_names()),
               help="default: the error table of each stand-in segmenter. deptr-mot: a deptr-mot shard made offline "
                    "with stand-ins (random-weight VDA, exact masks), as the DepTR-MOT trainer reads it.")
 @click.option("--frames", "num_frames", type=click.IntRange(min=1), default=None,
@@ -563,21 +367,15 @@ def demo(out_dir: Path, profile: str, num_frames: int | None, seed: int) -> None
                Depth Anything network with random weights, the exact masks); prints what the shard
                holds for the DepTR-MOT trainer (see docs/deptr_trainer.md).
     """
-    if profile != "default":
-        from labelgen.demo import format_deptr, run_deptr_demo
+    from labelgen.demo import DEMOS
+    from labelgen.errors import ConfigError
 
-        made = run_deptr_demo(out_dir / profile, num_frames=num_frames or 12, seed=seed, progress=False)
-        click.echo(format_deptr(made))
-        return
-    from labelgen.demo import format_table, run_demo
-
-    rows = run_demo(out_dir, num_frames=num_frames or 24, seed=seed, progress=False)
-    click.echo(f"Synthetic sequence: {out_dir / 'data'}   (depth teacher: file = exact metric depth)")
-    click.echo("Soft-label error against the exact labels (mean true depth over the visible mask):")
-    click.echo(format_table(rows))
-    click.echo(f"Shards: {out_dir / 'shards'}/<segmenter>/DEMO-01.h5   (try: labelgen inspect {rows[-2].shard})")
+    if profile not in DEMOS:
+        raise ConfigError(f"--profile {profile}: no demo; the demos are {', '.join(DEMOS)}")
+    click.echo(DEMOS[profile](out_dir, num_frames, seed))
 
 
+main.add_command(run_command)
 main.add_command(export_coco_command)
 main.add_command(preview_command)
 main.add_command(qa_command)

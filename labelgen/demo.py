@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from labelgen.labels import count_flagged
-from labelgen.pipeline import RunConfig, run_dataset
+from labelgen.pipeline import RunConfig, run_dataset, DefaultProfile, DeptrMotProfile
 from labelgen.shard.reader import open_shard
 from labelgen.synthetic import make_demo_sequence, truth_labels
 
@@ -54,7 +54,7 @@ def run_demo(out_dir: Path, segmenters: tuple[str, ...] = DEMO_SEGMENTERS, progr
     truth = truth_labels(seq_dir)
     rows = []
     for segmenter in segmenters:
-        config = RunConfig(depth="file", segmenter=segmenter, window=8, stride=4, save_depth=True)
+        config = RunConfig(depth="file", segmenter=segmenter, save_depth=True, profile=DefaultProfile(window=8, stride=4))
         shard_dir = out_dir / "shards" / segmenter
         run_dataset(out_dir / "data", shard_dir, config, progress=progress, force=True, keep_going=False)
         rows.append(label_errors(shard_dir / f"{seq_dir.name}.h5", truth, segmenter))
@@ -97,8 +97,7 @@ def run_deptr_demo(out_dir: Path, num_frames: int = 12, seed: int = 0, progress:
     trainer input (fast on a CPU); returns what the shard holds."""
     out_dir = Path(out_dir)
     seq_dir = make_demo_sequence(out_dir / "data", num_frames=num_frames, width=160, height=120, num_people=6, seed=seed)
-    config = RunConfig(profile="deptr-mot", depth=DEPTR_DEPTH, segmenter=DEPTR_SEGMENTER,
-                       trainer_inputs=("native",))
+    config = RunConfig(depth=DEPTR_DEPTH, segmenter=DEPTR_SEGMENTER, profile=DeptrMotProfile(trainer_inputs=("native",)))
     run_dataset(out_dir / "data", out_dir / "shards", config, progress=progress, force=True, keep_going=False)
     path = out_dir / "shards" / f"{seq_dir.name}.h5"
     with open_shard(path) as shard:
@@ -131,3 +130,23 @@ def format_deptr(demo: DeptrDemo) -> str:
         ".venv/bin/python examples/train_deptr_step.py --quick",
     ]
     return "\n".join(lines)
+
+
+def default_demo(out_dir: Path, num_frames: int | None, seed: int) -> str:
+    """``labelgen demo``: the error table of each stand-in segmenter, as printed."""
+    rows = run_demo(out_dir, num_frames=num_frames or 24, seed=seed, progress=False)
+    return "\n".join([
+        f"Synthetic sequence: {out_dir / 'data'}   (depth teacher: file = exact metric depth)",
+        "Soft-label error against the exact labels (mean true depth over the visible mask):",
+        format_table(rows),
+        f"Shards: {out_dir / 'shards'}/<segmenter>/DEMO-01.h5   (try: labelgen inspect {rows[-2].shard})",
+    ])
+
+
+def deptr_demo(out_dir: Path, num_frames: int | None, seed: int) -> str:
+    """``labelgen demo --profile deptr-mot``: a deptr-mot shard under ``out_dir/deptr-mot``, as printed."""
+    return format_deptr(run_deptr_demo(out_dir / "deptr-mot", num_frames=num_frames or 12, seed=seed, progress=False))
+
+
+#: The embedded default job of each profile that has one, by profile name.
+DEMOS = {"default": default_demo, "deptr-mot": deptr_demo}

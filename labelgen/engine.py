@@ -20,7 +20,8 @@ Six stages, each a function of one item, joined in order::
 * **label**: the depth resized to the image grid inside the boxes only
   (:func:`labelgen.labels.resize_depth_regions`), the per-instance labels, the normalisation
   sample.
-* **write**: :meth:`ShardWriter.add_frame`, frame after frame, in the calling thread.
+* **write**: :meth:`labelgen.shard.frames.FrameSink.add_frame`, frame after frame, in the calling
+  thread (the sink writes the shard and keeps the frame accounting).
 
 Labels on the device (``Job.label_device``, e.g. ``"cuda:0"``): the teachers are asked to keep
 their outputs where they computed them (``predict``/``segment_many`` with ``keep_on_device``),
@@ -67,7 +68,7 @@ import numpy as np
 
 from labelgen.errors import ConfigError
 from labelgen.labels import (
-    InstanceLabels, NormSampler, compute_labels, count_flagged, norm_sample, resize_depth_regions,
+    InstanceLabels, compute_labels, norm_sample, resize_depth_regions,
     resize_depth_to_image,
 )
 from labelgen.mot import Sequence
@@ -112,12 +113,8 @@ class Job:
 
 @dataclass
 class Totals:
-    """What the write stage counted, for the shard's root attributes and the run summary, and
-    where the time went (``labelgen`` prints none of it; ``benchmarks/bench_overlap.py`` does)."""
+    """Where the time went (``labelgen`` prints none of it; ``benchmarks/bench_overlap.py`` does)."""
 
-    instances: int = 0
-    flagged: int = 0  # labelgen.labels.count_flagged: empty-mask or segmenter-fallback instances
-    norm: NormSampler = field(default_factory=NormSampler)  # each frame's norm_sample, bounded
     peak_windows: int = 0  # the most windows in flight at once (decoded, not yet segmented)
     # Per stage: seconds spent in the stage's function, wall clock and its thread's CPU; the
     # "(starved)" and "(blocked)" entries are its waits on its input and output queues, and
@@ -311,9 +308,8 @@ class _Labelled:
 class _Stages:
     """The six stage functions of one sequence; each takes one item and yields its outputs."""
 
-    def __init__(self, job: Job, ring: FrameRing, writer: Any, on_frame: Callable[[], None] | None,
-                 decode_pool: ThreadPoolExecutor | None) -> None:
-        self.job, self.ring, self.writer, self.on_frame, self.decode_pool = job, ring, writer, on_frame, decode_pool
+    def __init__(self, job: Job, ring: FrameRing, sink: Any, decode_pool: ThreadPoolExecutor | None) -> None:
+        self.job, self.ring, self.sink, self.decode_pool = job, ring, sink, decode_pool
         self.width, self.height = job.seq.size
         self.kind = job.depth_teacher.kind
         self.on_device = job.label_device is not None
@@ -460,38 +456,27 @@ class _Stages:
 
     # write: _Labelled -> the shard (in the calling thread)
     def write(self, labelled: _Labelled) -> None:
-        job, frame = self.job, labelled.segmented.frame
-        self.writer.add_frame(
-            frame.frame,
-            str(frame.image_path.relative_to(job.seq.path)),
-            frame.boxes,
-            labelled.labels,
-            depth=labelled.depth,
+        job = self.job
+        self.sink.add_frame(
+            labelled.segmented.frame, labelled.labels, labelled.sample, depth=labelled.depth,
             features={name: (labelled.features[name], job.feature_strides[name]) for name in job.features},
         )
-        totals = self.totals
-        totals.norm.add(labelled.sample)
-        totals.instances += len(frame.boxes)
-        totals.flagged += count_flagged(labelled.labels.flags)
-        if self.on_frame is not None:
-            self.on_frame()
 
 
 # -- running them --------------------------------------------------------------------------------
 
 
-def run(job: Job, writer: Any, on_frame: Callable[[], None] | None = None, *, overlap: bool = True,
-        decode_workers: int = 2, max_windows: int = MAX_WINDOWS) -> Totals:
-    """Label every window of ``job`` into ``writer`` (a :class:`ShardWriter`, frames added in
-    order; the caller finishes it). ``overlap`` runs the stages side by side (see the module
+def run(job: Job, sink: Any, *, overlap: bool = True, decode_workers: int = 2, max_windows: int = MAX_WINDOWS) -> Totals:
+    """Label every window of ``job`` into ``sink`` (a :class:`labelgen.shard.frames.FrameSink`,
+    frames added in order; the caller finishes the shard). ``overlap`` runs the stages side by side (see the module
     docstring), else one after another in this thread; ``decode_workers`` threads decode each
     window's new frames when overlapped (0: the decode stage's own thread). An exception of any
     stage is raised here, with a note naming the sequence and the stage."""
     width, height = job.seq.size
     frame_shape = (height, width, 3)
     if not overlap:
-        return _serial(_Stages(job, FrameRing(job.windows, frame_shape, 2), writer, on_frame, None))
-    return _Overlapped(job, writer, on_frame, decode_workers, max_windows, frame_shape).run()
+        return _serial(_Stages(job, FrameRing(job.windows, frame_shape, 2), sink, None))
+    return _Overlapped(job, sink, decode_workers, max_windows, frame_shape).run()
 
 
 def _serial(stages: _Stages) -> Totals:
@@ -538,14 +523,13 @@ def _name(exc: BaseException, seq: Sequence, stage: str) -> None:
 class _Overlapped:
     """The stages in threads joined by bounded queues; the write stage in the calling thread."""
 
-    def __init__(self, job: Job, writer: Any, on_frame: Callable[[], None] | None, decode_workers: int,
-                 max_windows: int, frame_shape: tuple[int, ...]) -> None:
+    def __init__(self, job: Job, sink: Any, decode_workers: int, max_windows: int, frame_shape: tuple[int, ...]) -> None:
         self.job = job
         self.stop = threading.Event()
         self._failure: tuple[str, BaseException] | None = None
         self._lock = threading.Lock()
         self._pool = ThreadPoolExecutor(decode_workers, thread_name_prefix="labelgen-decode") if decode_workers > 0 else None
-        self.stages = _Stages(job, FrameRing(job.windows, frame_shape, max_windows, self.stop), writer, on_frame, self._pool)
+        self.stages = _Stages(job, FrameRing(job.windows, frame_shape, max_windows, self.stop), sink, self._pool)
 
     def run(self) -> Totals:
         s = self.stages

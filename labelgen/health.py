@@ -16,7 +16,7 @@ Pure numpy: no h5py, no torch, nothing of labelgen.qa or labelgen.pipeline.
 
 Example (what ``labelgen run`` does at the end of a sequence)::
 
-    usable = usable_labels(depth, flags, empty_is_placeholder=profile == "deptr-mot")
+    usable = usable_labels(depth, flags, empty_is_placeholder=profile.empty_label_is_placeholder)
     health = label_health(depth, usable, track_id, teacher_range=(low, high))
     for line in health.problems():
         log.warning("%s: %s", sequence, line)

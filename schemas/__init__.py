@@ -10,6 +10,8 @@ from pathlib import Path
 SCHEMA_DIR = Path(__file__).resolve().parent
 CURRENT_VERSION = 2
 SUPPORTED_VERSIONS = (1, 2)
+#: The profile of a shard whose ``profile`` attribute is absent (every v1 shard): the generic layout.
+GENERIC_PROFILE = "default"
 
 
 @lru_cache(maxsize=None)

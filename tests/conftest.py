@@ -54,19 +54,11 @@ def deptr_parity_shard(tmp_path_factory, vda_checkpoint) -> Path:
     raw and loss-ready features in float32, clip depths saved)."""
     import deptr_fixture
 
-    from labelgen.pipeline import RunConfig, run_dataset
+    from labelgen.pipeline import RunConfig, run_dataset, DeptrMotProfile
 
     root = tmp_path_factory.mktemp("deptr_parity")
     deptr_fixture.parity_sequence(root)
-    config = RunConfig(
-        depth=f"vda:checkpoint={vda_checkpoint}",
-        segmenter="file:format=npz",
-        profile="deptr-mot",
-        trainer_inputs=("native",),
-        feature_format="both",
-        feature_dtype="float32",
-        save_depth=True,
-    )
+    config = RunConfig(depth=f"vda:checkpoint={vda_checkpoint}", segmenter="file:format=npz", feature_dtype="float32", save_depth=True, profile=DeptrMotProfile(trainer_inputs=("native",), feature_format="both"))
     summary = run_dataset(root, root / "shards", config, progress=False, keep_going=False)
     assert [r.status for r in summary.results] == ["done"], summary
     return root / "shards" / f"{deptr_fixture.NAME}.h5"

@@ -34,7 +34,8 @@ from torch.utils.data import Dataset
 from labelgen.alignment import DEPTR_ALIGNMENT, cosine_alignment_loss
 from labelgen.errors import ConfigError, ShardError
 from labelgen.mot.images import load_rgb
-from labelgen.profiles.deptr_mot import PROFILE, check_input_name, trainer_boxes, trainer_frames
+from labelgen.profiles.deptr_mot import PROFILE
+from labelgen.profiles.deptr_trainer import check_input_name, trainer_boxes, trainer_frames
 from labelgen.shard.reader import (
     ImageRoot, decode_feature, find_sequence_dir, open_shard, read_dataset, shard_image_size,
 )
@@ -193,7 +194,7 @@ class DeptrClipDataset(Dataset):
     def _read_index(self, path: Path, image_root: ImageRoot, first_id: int) -> tuple[_ShardIndex, set[str]]:
         """Check shard ``path`` against the options; its index and the feature names it stores."""
         with open_shard(path) as shard:
-            if shard.profile != PROFILE:
+            if not shard.has_clips:
                 raise ShardError(
                     f"{shard.path}: profile {shard.profile!r} has no training clips; DeptrClipDataset reads "
                     f"shards written with --profile {PROFILE}"

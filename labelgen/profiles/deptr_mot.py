@@ -5,7 +5,7 @@ module reproduces, step by step:
 
 1. **Clips** (:mod:`labelgen.clips`): L frames K apart (defaults 4 and 2), one clip per start
    position; each clip is one depth-teacher call, so a frame's depth depends on its clip.
-2. **Trainer input** (:func:`trainer_frames`): frames as float32 RGB in [0, 1], resized to the
+2. **Trainer input** (:func:`labelgen.profiles.deptr_trainer.trainer_frames`): frames as float32 RGB in [0, 1], resized to the
    trainer's input size with bilinear ``align_corners=False`` (no antialias, aspect not kept);
    ``native`` leaves them as they are. The authors train epochs 0-71 at 480x2048 and 72-79 at
    native size, so both are written by default, each in its own ``trainer/<input>`` group.
@@ -13,7 +13,7 @@ module reproduces, step by step:
    trainer calls it (no normalisation, sides rounded to multiples of 14), depth ``y`` at the
    trainer input size; features layer_2..layer_4 per frame.
 4. **Masks**: the segmenter is prompted per frame with every box in trainer-input pixels
-   (:func:`trainer_boxes`: clamped, scaled, normalised cxcywh, back to pixels) and returns
+   (:func:`labelgen.profiles.deptr_trainer.trainer_boxes`: clamped, scaled, normalised cxcywh, back to pixels) and returns
    full-frame masks at the trainer input size; no overlap resolution.
 5. **Targets**: per (clip, slot, box) ``sum(mask * y) / (sum(mask) + 1e-6)``; an empty mask
    gives 0, as online. Stored per clip; features per frame, raw or loss-ready
@@ -27,189 +27,119 @@ input (= the mean of the frame's clip targets), with median and histogram over t
 
 from __future__ import annotations
 
-import re
 from contextlib import closing
 from dataclasses import dataclass
-from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
 from labelgen.alignment import DEPTR_ALIGNMENT, loss_ready_for_input
-from labelgen.clips import last_clip_of_row, plan_training_clips
+from labelgen.clips import DEFAULT_INTERVAL, DEFAULT_LENGTH, last_clip_of_row, plan_training_clips
 from labelgen.errors import ConfigError
-from labelgen.labels import (
-    FLAG_CLIPPED,
-    FLAG_EMPTY_MASK,
-    FLAG_SEGMENTER_FALLBACK,
-    QUANTILES,
-    InstanceLabels,
-    count_flagged,
-    median_of_sorted,
-    NormSampler,
-    norm_sample,
-    quantiles_of_sorted,
-)
+from labelgen.labels import norm_sample
 from labelgen.mot import Sequence as MotSequence
-from labelgen.profiles.base import Profile
-from labelgen.shard.writer import ShardWriter
+from labelgen.profiles.base import LabelTask, Profile, check_choice, option
+from labelgen.profiles.deptr_trainer import (
+    DEFAULT_INPUTS, FrameMasks, TrainerInput, check_input_name, resolve_input, trainer_boxes, trainer_frames,
+)
+from labelgen.shard.frames import FrameSink
 from labelgen.windows import FrameCache
-from teachers.base import DepthTeacher, MaskSet, SegmentRequest, Segmenter, TrainerClip
-
-if TYPE_CHECKING:
-    from labelgen.pipeline import RunConfig
+from teachers.base import DepthTeacher, SegmentRequest, Segmenter, TrainerClip
 
 PROFILE = "deptr-mot"
-DEFAULT_INPUTS = ("480x2048", "native")
-DEFAULT_FEATURES = ("layer_2", "layer_3", "layer_4")
+#: The alignment loss's maps: what is stored when --features is not given (those the teacher offers).
+DEFAULT_FEATURES = tuple(DEPTR_ALIGNMENT)
 FEATURE_FORMATS = ("loss-ready", "raw", "both")
-TARGET_EPS = 1e-6  # the authors' denominator guard
-_SIZE = re.compile(r"^(\d+)x(\d+)$")
-#: The largest trainer input: each side, and the pixels of a frame (a 4-frame clip at 16.8 MP is
-#: already ~0.8 GB of float32 input before the teacher runs).
-MAX_INPUT_SIDE = 8192
-MAX_INPUT_PIXELS = 4096 * 4096
-
-
-class DeptrMotProfile(Profile):
-    name = PROFILE
-    summary = "exactly what the DepTR-MOT training code computes online, per training clip"
-    reads = frozenset({"clip_length", "clip_interval", "trainer_inputs", "feature_format"})
-    why_not = "it runs one teacher call per training clip of --clip-length frames --clip-interval apart"
-
-    def check(self, config: "RunConfig") -> None:
-        config.deptr_settings()  # checks its options now, before any teacher loads
-
-    def stored_features(self, config: "RunConfig") -> tuple[str, ...]:
-        return config.deptr_settings().features
+#: What shards of this profile were hashed with before its settings were its own: the default
+#: profile's window settings at their defaults (kept so that their config_hash stays).
+_LEGACY_HASH = {"window": 8, "stride": 4, "keep_overlaps": False}
 
 
 @dataclass(frozen=True)
-class TrainerInput:
-    """One trainer input size: ``name`` ("480x2048" = H x W, or "native") and its (H, W) for a sequence."""
+class DeptrMotProfile(Profile):
+    """One teacher call per training clip, exactly as the DepTR-MOT trainer runs its teachers online."""
 
-    name: str
-    height: int
-    width: int
+    name: ClassVar[str] = PROFILE
+    summary: ClassVar[str] = "exactly what the DepTR-MOT training code computes online, per training clip"
+    why_not: ClassVar[str] = "it runs one teacher call per training clip of --clip-length frames --clip-interval apart"
+    empty_label_is_placeholder: ClassVar[bool] = True  # an empty mask's target is 0, as online
+
+    clip_length: int = option(DEFAULT_LENGTH, "--clip-length", "Frames per training clip (L, the trainer's window_len).")
+    clip_interval: int = option(DEFAULT_INTERVAL, "--clip-interval",
+                                "Frame positions between a clip's frames (K, window_interval).")
+    trainer_inputs: tuple[str, ...] = option(
+        DEFAULT_INPUTS, "--trainer-input",
+        "Comma-separated trainer input sizes, HxW or 'native' (the authors train epochs 0-71 at 480x2048, 72-79 native).",
+        many=True,
+    )
+    feature_format: str = option(
+        "loss-ready", "--feature-format",
+        "Store features resampled for the alignment loss (loss-ready, ~2.6x smaller at 480x2048), raw, or both.",
+        choices=FEATURE_FORMATS,
+    )
+
+    def check(self) -> None:
+        if not self.trainer_inputs:
+            raise ConfigError("the deptr-mot profile needs at least one trainer input (e.g. 480x2048, native)")
+        for input_name in self.trainer_inputs:
+            check_input_name(input_name)
+        if len(set(self.trainer_inputs)) != len(self.trainer_inputs):
+            raise ConfigError(f"trainer inputs repeat: {', '.join(self.trainer_inputs)}")
+        check_choice(self.feature_format, self.option_specs()["feature_format"][1], self.name)
+        plan_training_clips(0, self.clip_length, self.clip_interval)  # checks the numbers
 
     @property
-    def hw(self) -> tuple[int, int]:
-        return self.height, self.width
+    def span(self) -> int:
+        """Frames from a clip's first to its last frame, minus one: (L - 1) K."""
+        return (self.clip_length - 1) * self.clip_interval
 
+    def hash_payload(self) -> dict[str, Any]:
+        return super().hash_payload() | _LEGACY_HASH
 
-def check_input_name(name: str) -> str:
-    """``native`` or ``HxW`` (height x width, as the authors' ``base_size: [480, 2048]``), else ConfigError."""
-    match = _SIZE.match(name)
-    if name != "native" and (match is None or min(int(match[1]), int(match[2])) < 1):
-        raise ConfigError(f"trainer input {name!r}: expected HxW in pixels (e.g. 480x2048) or 'native'")
-    if match is not None:
-        height, width = int(match[1]), int(match[2])
-        if max(height, width) > MAX_INPUT_SIDE or height * width > MAX_INPUT_PIXELS:
+    def stored_features(self, requested: tuple[str, ...], offered: Mapping[str, float]) -> tuple[str, ...]:
+        """``requested``, else the alignment loss's maps (layer_2..layer_4) the teacher offers (none for
+        the stand-ins); a map without a loss-ready form is refused unless stored raw."""
+        features = tuple(requested) or tuple(f for f in DEFAULT_FEATURES if f in offered)
+        if self.feature_format != "raw":
+            unaligned = [f for f in features if f not in DEPTR_ALIGNMENT]
+            if unaligned:
+                raise ConfigError(
+                    f"feature(s) {', '.join(unaligned)} have no loss-ready form (the alignment loss uses "
+                    f"{', '.join(DEPTR_ALIGNMENT)}); use --feature-format raw to store them"
+                )
+        return features
+
+    def check_teachers(self, depth_teacher: DepthTeacher, segmenter: Segmenter) -> None:
+        if not depth_teacher.supports_trainer_clips:
             raise ConfigError(
-                f"trainer input {name!r} is too large: at most {MAX_INPUT_SIDE} pixels a side and "
-                f"{MAX_INPUT_PIXELS / 1e6:.1f} MP (the authors train at 480x2048 and native 1080x1920)"
+                f"depth teacher '{depth_teacher.name}' does not support the deptr-mot profile "
+                "(it has no predict_trainer_clip: the trainer's own preprocessing of its input frames)"
             )
-    return name
+        if segmenter.uses_depth:
+            raise ConfigError(
+                f"segmenter '{segmenter.name}' reads the frame's depth, which in the deptr-mot profile depends on the "
+                "clip; use a segmenter that does not (sam2, edgetam, file, box, ellipse, grabcut)"
+            )
 
+    def skip_reason(self, seq: MotSequence) -> str | None:
+        reason = super().skip_reason(seq)
+        if reason is None and not plan_training_clips(seq.num_frames, self.clip_length, self.clip_interval):
+            reason = (f"{seq.num_frames} frames hold no clip of {self.clip_length} frames {self.clip_interval} apart "
+                      f"(needs more than {self.span}; the trainer samples none either)")
+        return reason
 
-def resolve_input(name: str, image_size: tuple[int, int]) -> TrainerInput:
-    """The trainer input ``name`` for frames of ``image_size`` = (width, height)."""
-    check_input_name(name)
-    if name == "native":
-        return TrainerInput(name, image_size[1], image_size[0])
-    height, width = (int(v) for v in name.split("x"))
-    return TrainerInput(name, height, width)
-
-
-def trainer_frames(images: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
-    """(T, H, W, 3) uint8 RGB -> (T, 3, h, w) float32 in [0, 1] at ``hw``: value / 255, then the
-    collate's bilinear resize (``align_corners=False``, no antialias) if the size differs."""
-    import torch
-    import torch.nn.functional as F
-
-    tensor = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float().div(255)
-    if tuple(tensor.shape[-2:]) != tuple(hw):
-        tensor = F.interpolate(tensor, size=hw, mode="bilinear", align_corners=False)
-    return tensor.numpy()
-
-
-def trainer_boxes(xywh: np.ndarray, image_size: tuple[int, int], hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """gt boxes (N, 4) x, y, w, h in image pixels -> (cxcywh normalised to the trainer input and
-    clamped to [0, 1], prompt boxes x0, y0, x1, y1 in trainer-input pixels), both (N, 4) float32.
-
-    As the authors' collate and segmenter prompt do: xyxy clamped to the image, scaled by
-    (w / W, h / H), to cxcywh divided by (w, h), clamped; the prompt is that box back in pixels.
-    """
-    width, height = image_size
-    out_h, out_w = hw
-    box = xywh.astype(np.float32)
-    xyxy = np.concatenate([box[:, :2], box[:, :2] + box[:, 2:]], axis=1)
-    xyxy[:, 0::2] = np.clip(xyxy[:, 0::2], 0, width)
-    xyxy[:, 1::2] = np.clip(xyxy[:, 1::2], 0, height)
-    if (out_h, out_w) != (height, width):
-        xyxy[:, 0::2] *= np.float32(out_w / width)
-        xyxy[:, 1::2] *= np.float32(out_h / height)
-    size = np.array([out_w, out_h, out_w, out_h], np.float32)
-    cxcywh = np.concatenate([(xyxy[:, :2] + xyxy[:, 2:]) / 2, xyxy[:, 2:] - xyxy[:, :2]], axis=1) / size
-    cxcywh = np.clip(cxcywh, 0, 1).astype(np.float32)
-    prompt = np.concatenate([cxcywh[:, :2] - cxcywh[:, 2:] / 2, cxcywh[:, :2] + cxcywh[:, 2:] / 2], axis=1) * size
-    return cxcywh, prompt.astype(np.float32)
-
-
-@dataclass
-class FrameMasks:
-    """A frame's full-frame masks at one trainer input, kept as crops to each mask's bounding box."""
-
-    slices: list[tuple[slice, slice] | None]  # None = empty mask
-    crops: list[np.ndarray]
-    area: np.ndarray  # (N,) int32
-    fallback: np.ndarray  # (N,) bool
-
-    @classmethod
-    def from_masks(cls, masks: MaskSet) -> "FrameMasks":
-        slices: list[tuple[slice, slice] | None] = []
-        crops, area = [], []
-        for mask in masks.masks:
-            rows = np.flatnonzero(mask.any(axis=1))
-            if rows.size == 0:
-                slices.append(None)
-                crops.append(np.zeros((0, 0), bool))
-                area.append(0)
-                continue
-            cols = np.flatnonzero(mask.any(axis=0))
-            window = (slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1))
-            crop = mask[window]
-            slices.append(window)
-            crops.append(crop)
-            area.append(int(np.count_nonzero(crop)))
-        return cls(slices, crops, np.asarray(area, np.int32), masks.fallback.astype(bool))
-
-    def targets(self, depth: np.ndarray) -> np.ndarray:
-        """(N,) float32 ``sum(mask * depth) / (sum(mask) + 1e-6)`` for depth (H, W); 0 for empty masks."""
-        out = np.zeros(len(self.crops), np.float32)
-        for i, (window, crop) in enumerate(zip(self.slices, self.crops)):
-            if window is not None:
-                total = depth[window][crop].sum(dtype=np.float64)
-                out[i] = total / (float(self.area[i]) + TARGET_EPS)
-        return out
-
-    def labels(self, depth: np.ndarray, clipped: np.ndarray) -> InstanceLabels:
-        """The instance-table labels over the same pixels: the target, median and quantiles; an
-        empty mask keeps the trainer's 0 target, with NaN median/quantiles and the empty flag."""
-        n = len(self.crops)
-        median = np.full(n, np.nan, np.float32)
-        quantiles = np.full((n, QUANTILES), np.nan, np.float32)
-        flags = np.zeros(n, np.uint8)
-        flags[self.fallback] |= FLAG_SEGMENTER_FALLBACK
-        flags[clipped] |= FLAG_CLIPPED
-        for i, (window, crop) in enumerate(zip(self.slices, self.crops)):
-            if window is None:
-                flags[i] |= FLAG_EMPTY_MASK
-                continue
-            values = np.sort(depth[window][crop])
-            median[i] = median_of_sorted(values)
-            quantiles[i] = quantiles_of_sorted(values)
-        return InstanceLabels(self.targets(depth), median, self.area.copy(), quantiles, flags)
+    def _label(self, task: LabelTask, sink: FrameSink) -> dict[str, Any]:
+        _Clips(self, task, sink).run()
+        return {
+            "window": self.clip_length,
+            "stride": 1,
+            "clip_length": self.clip_length,
+            "clip_interval": self.clip_interval,
+            "trainer_inputs": list(self.trainer_inputs),
+            "feature_format": self.feature_format,
+            "window_scale": np.zeros(0, np.float64),
+            "window_shift": np.zeros(0, np.float64),
+        }
 
 
 @dataclass
@@ -221,153 +151,76 @@ class _RowState:
     clips: int = 0
 
 
-@dataclass
-class DeptrSettings:
-    """The profile's own settings (the rest comes from :class:`labelgen.pipeline.RunConfig`)."""
+class _Clips:
+    """The clip loop of one sequence: each clip through the teacher at every trainer input; a frame
+    row's masks and features once (its first clip), its targets in every clip, its instance labels
+    once its last clip is done."""
 
-    clip_length: int = 4
-    clip_interval: int = 2
-    inputs: tuple[str, ...] = DEFAULT_INPUTS
-    feature_format: str = "loss-ready"
-    features: tuple[str, ...] = DEFAULT_FEATURES
-    save_depth: bool = False
+    def __init__(self, profile: DeptrMotProfile, task: LabelTask, sink: FrameSink) -> None:
+        self.profile, self.task, self.sink, self.seq = profile, task, sink, task.seq
+        num_frames = self.seq.num_frames
+        self.clips = plan_training_clips(num_frames, profile.clip_length, profile.clip_interval)
+        self.inputs = [resolve_input(name, self.seq.size) for name in profile.trainer_inputs]
+        self.last_clip = last_clip_of_row(self.clips, num_frames)
+        counts = np.array([len(self.seq.frame_at(r).boxes) for r in range(num_frames)], np.int64)
+        self.starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+        self.states: list[dict[int, _RowState]] = [{} for _ in self.inputs]
+        self.done_rows: set[int] = set()
+        self.next_row = 0
 
-    def __post_init__(self) -> None:
-        if not self.inputs:
-            raise ConfigError("the deptr-mot profile needs at least one trainer input (e.g. 480x2048, native)")
-        for name in self.inputs:
-            check_input_name(name)
-        if len(set(self.inputs)) != len(self.inputs):
-            raise ConfigError(f"trainer inputs repeat: {', '.join(self.inputs)}")
-        if self.feature_format not in FEATURE_FORMATS:
-            raise ConfigError(f"unknown feature format {self.feature_format!r}; choose from {', '.join(FEATURE_FORMATS)}")
-        if self.feature_format != "raw":
-            unaligned = [f for f in self.features if f not in DEPTR_ALIGNMENT]
-            if unaligned:
-                raise ConfigError(
-                    f"feature(s) {', '.join(unaligned)} have no loss-ready form (the alignment loss uses "
-                    f"{', '.join(DEPTR_ALIGNMENT)}); use --feature-format raw to store them"
-                )
-        plan_training_clips(0, self.clip_length, self.clip_interval)  # checks the numbers
+    def run(self) -> None:
+        profile, seq, writer = self.profile, self.seq, self.sink.writer
+        cache = FrameCache(lambda i: seq.frame_at(i).load_image(), capacity=profile.span + 2 * profile.clip_length,
+                           workers=self.task.decode_workers)
+        with closing(cache):
+            writer.set_clips(np.asarray([c.rows for c in self.clips], np.int32))
+            groups = [writer.trainer_input(inp.name, inp.hw) for inp in self.inputs]
+            for position, clip in enumerate(self.clips):
+                if position + 1 < len(self.clips):
+                    cache.prefetch(self.clips[position + 1].rows)
+                images = np.stack([cache.get(r) for r in clip.rows])
+                for k, (inp, group) in enumerate(zip(self.inputs, groups)):
+                    self._clip_at_input(clip, images, k, inp, group)
+                self.done_rows.update(r for r in clip.rows if self.last_clip[r] == clip.number)
+                self._finish_rows(groups)
 
-    @property
-    def span(self) -> int:
-        """Frames from a clip's first to its last frame, minus one: (L - 1) K."""
-        return (self.clip_length - 1) * self.clip_interval
+    def _clip_at_input(self, clip: Any, images: np.ndarray, k: int, inp: TrainerInput, group: Any) -> None:
+        task, seq, features = self.task, self.seq, self.task.features
+        frames = [seq.frame_at(r) for r in clip.rows]
+        batch = trainer_frames(images, inp.hw)
+        prediction = task.depth_teacher.predict_trainer_clip(
+            TrainerClip(batch, [f.image_path for f in frames], [f.frame for f in frames], seq.path), features,
+        )  # (T, H, W) of the clip, the declared kind and features: checked by predict_trainer_clip
+        for slot, row in enumerate(clip.rows):
+            state = self.states[k].get(row)
+            if state is None:
+                state = self.states[k][row] = _RowState(_segment(task.segmenter, seq, row, batch[slot], inp))
+                for name in features:
+                    fmap = prediction.features[name]
+                    _write_feature(group, self.profile.feature_format, name, row, fmap.data[slot], fmap.stride, inp.hw)
+            depth = prediction.depth[slot]
+            group.add_targets(clip.number, slot, self.starts[row], state.masks.targets(depth))
+            if task.save_depth:
+                group.add_clip_depth(clip.number, slot, depth)
+            if k == 0:
+                state.depth_sum = depth.copy() if state.depth_sum is None else state.depth_sum + depth
+                state.clips += 1
 
-
-def check_teachers(depth_teacher: DepthTeacher, segmenter: Segmenter, settings: DeptrSettings) -> None:
-    """A ConfigError, before any frame is read, for teachers the profile cannot run. (The features
-    asked for are checked against the teacher's contract by its predict_trainer_clip.)"""
-    if not depth_teacher.supports_trainer_clips:
-        raise ConfigError(
-            f"depth teacher '{depth_teacher.name}' does not support the deptr-mot profile "
-            "(it has no predict_trainer_clip: the trainer's own preprocessing of its input frames)"
-        )
-    if segmenter.uses_depth:
-        raise ConfigError(
-            f"segmenter '{segmenter.name}' reads the frame's depth, which in the deptr-mot profile depends on the clip; "
-            "use a segmenter that does not (sam2, edgetam, file, box, ellipse, grabcut)"
-        )
-
-
-def label_sequence(
-    seq: MotSequence,
-    depth_teacher: DepthTeacher,
-    segmenter: Segmenter,
-    settings: DeptrSettings,
-    out_path: Path,
-    attrs: dict,
-    storage: tuple[str, str, str] = ("gzip", "none", "float16"),
-    on_frame: Callable[[], None] | None = None,
-    decode_workers: int = 2,
-) -> tuple[int, int]:
-    """Write the deptr-mot shard of ``seq`` to ``out_path``; returns (instances, flagged).
-
-    ``attrs`` are the root attributes the caller records (config hash, source, ...); ``storage``
-    is (depth compression, feature compression, feature dtype).
-    """
-    check_teachers(depth_teacher, segmenter, settings)
-    num_frames = seq.num_frames
-    clips = plan_training_clips(num_frames, settings.clip_length, settings.clip_interval)
-    if not clips:
-        raise ConfigError(
-            f"{seq.name}: {num_frames} frames hold no clip of {settings.clip_length} frames "
-            f"{settings.clip_interval} apart (needs more than {settings.span})"
-        )
-    inputs = [resolve_input(name, seq.size) for name in settings.inputs]
-    last_clip = last_clip_of_row(clips, num_frames)
-    counts = np.array([len(seq.frame_at(r).boxes) for r in range(num_frames)], np.int64)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
-    cache = FrameCache(lambda i: seq.frame_at(i).load_image(), capacity=settings.span + 2 * settings.clip_length, workers=decode_workers)
-    states: list[dict[int, _RowState]] = [{} for _ in inputs]
-    done_rows: set[int] = set()
-    next_row = 0
-    samples = NormSampler()
-    instances = flagged = 0
-    with ShardWriter(out_path, num_frames, *storage) as writer, closing(cache):
-        writer.set_clips(np.asarray([c.rows for c in clips], np.int32))
-        groups = [writer.trainer_input(inp.name, inp.hw) for inp in inputs]
-        for position, clip in enumerate(clips):
-            if position + 1 < len(clips):
-                cache.prefetch(clips[position + 1].rows)
-            images = np.stack([cache.get(r) for r in clip.rows])
-            frames = [seq.frame_at(r) for r in clip.rows]
-            for k, (inp, group) in enumerate(zip(inputs, groups)):
-                batch = trainer_frames(images, inp.hw)
-                prediction = depth_teacher.predict_trainer_clip(
-                    TrainerClip(batch, [f.image_path for f in frames], [f.frame for f in frames], seq.path),
-                    settings.features,
-                )  # (T, H, W) of the clip, the declared kind and features: checked by predict_trainer_clip
-                for slot, row in enumerate(clip.rows):
-                    state = states[k].get(row)
-                    if state is None:
-                        state = states[k][row] = _RowState(
-                            _segment(segmenter, seq, row, batch[slot], inp)
-                        )
-                        for name in settings.features:
-                            fmap = prediction.features[name]
-                            _write_feature(group, settings.feature_format, name, row, fmap.data[slot], fmap.stride, inp.hw)
-                    depth = prediction.depth[slot]
-                    group.add_targets(clip.number, slot, starts[row], state.masks.targets(depth))
-                    if settings.save_depth:
-                        group.add_clip_depth(clip.number, slot, depth)
-                    if k == 0:
-                        state.depth_sum = depth.copy() if state.depth_sum is None else state.depth_sum + depth
-                        state.clips += 1
-            done_rows.update(r for r in clip.rows if last_clip[r] == clip.number)
-            while next_row in done_rows:
-                frame = seq.frame_at(next_row)
-                first = states[0].pop(next_row)
-                mean_depth = first.depth_sum / np.float32(first.clips)
-                labels = first.masks.labels(mean_depth, frame.boxes.clipped)
-                samples.add(norm_sample(mean_depth, depth_teacher.kind))
-                for k, group in enumerate(groups):
-                    masks = first.masks if k == 0 else states[k].pop(next_row).masks
-                    group.add_mask_area(next_row, masks.area)
-                writer.add_frame(frame.frame, str(frame.image_path.relative_to(seq.path)), frame.boxes, labels)
-                instances += len(frame.boxes)
-                flagged += count_flagged(labels.flags)
-                done_rows.discard(next_row)
-                next_row += 1
-                if on_frame is not None:
-                    on_frame()
-        writer.finish(
-            attrs | {
-                "profile": PROFILE,
-                "window": settings.clip_length,
-                "stride": 1,
-                "clip_length": settings.clip_length,
-                "clip_interval": settings.clip_interval,
-                "trainer_inputs": list(settings.inputs),
-                "feature_format": settings.feature_format,
-                "window_scale": np.zeros(0, np.float64),
-                "window_shift": np.zeros(0, np.float64),
-            } | samples.value_range(),
-            depth_teacher.kind,
-            samples.constants(),
-        )
-    return instances, flagged
+    def _finish_rows(self, groups: list[Any]) -> None:
+        """The rows whose last clip is done, in order: their instance labels (over the mean of their clip
+        depths at the first input) and their mask areas at every input."""
+        kind = self.task.depth_teacher.kind
+        while self.next_row in self.done_rows:
+            row = self.next_row
+            frame = self.seq.frame_at(row)
+            first = self.states[0].pop(row)
+            mean_depth = first.depth_sum / np.float32(first.clips)
+            for k, group in enumerate(groups):
+                masks = first.masks if k == 0 else self.states[k].pop(row).masks
+                group.add_mask_area(row, masks.area)
+            self.sink.add_frame(frame, first.masks.labels(mean_depth, frame.boxes.clipped), norm_sample(mean_depth, kind))
+            self.done_rows.discard(row)
+            self.next_row += 1
 
 
 def _segment(segmenter: Segmenter, seq: MotSequence, row: int, frame01: np.ndarray, inp: TrainerInput) -> FrameMasks:

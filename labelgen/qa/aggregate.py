@@ -43,6 +43,16 @@ class DatasetQA:
         self.metrics: dict[str, float | None] = {}
         self.profiles: set[str] = set()
         self.kinds: set[str] = set()
+        self.clip_sequences = 0  # sequences whose shards hold training clips (the clip part: deptr-mot's)
+
+    @property
+    def any_clips(self) -> bool:
+        """Some sequence's shard holds training clips (their seams are clip spreads, not window boundaries)."""
+        return self.clip_sequences > 0
+
+    @property
+    def all_clips(self) -> bool:
+        return self.clip_sequences == len(self.sequences) > 0
 
     def add(self, qa: SequenceQA, values: ShardValues) -> None:
         # The per-sequence series were merged into the bounded top-k here; the kept summary drops them.
@@ -76,6 +86,7 @@ class DatasetQA:
         self.instances += qa.instances
         self.profiles.add(qa.profile)
         self.kinds.add(qa.depth_kind)
+        self.clip_sequences += int(qa.clips)
         for k, v in qa.counts.items():
             self.counts[k] = self.counts.get(k, 0) + v
         for k, v in qa.sums.items():

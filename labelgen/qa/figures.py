@@ -93,7 +93,7 @@ def temporal(ds: DatasetQA) -> bytes | None:
 
 
 def seams(ds: DatasetQA) -> bytes | None:
-    if "deptr-mot" in ds.profiles and not ds.hist["boundary"].sum() and not ds.window_series.items():
+    if ds.any_clips and not ds.hist["boundary"].sum() and not ds.window_series.items():
         if not ds.hist["spread"].sum():
             return None
         fig, (a,) = _figure(3.4, 1)

@@ -123,7 +123,7 @@ def _teacher_cell(q: SequenceQA | None, ds: DatasetQA, role: str) -> str:
 def _kpis(ds: DatasetQA, broken: _Broken) -> str:
     keys = ["instances", "frames", "empty_mask_rate", "no_depth_rate", "label_spread", "saturated_rate",
             "temporal_change_p95", "track_change_ratio",
-            "boundary_jump_ratio" if "deptr-mot" not in ds.profiles else "clip_spread_p95", "geometry_corr_median",
+            "boundary_jump_ratio" if not ds.any_clips else "clip_spread_p95", "geometry_corr_median",
             "mask_fill_median", "mean_median_gap_p95"]
     out = []
     for k in keys:
@@ -163,7 +163,7 @@ def _outliers(ds: DatasetQA, thumbs: dict[tuple, tuple[bytes | None, str]]) -> s
 
 
 def _dataset_section(ds: DatasetQA, k: int, figures: dict[str, bytes | None], thumbs, broken: _Broken) -> str:
-    deptr = "deptr-mot" in ds.profiles
+    deptr = ds.any_clips
     h = [f'<section id="ds{k}"><h2>{escape(ds.name)} <small>{len(ds.sequences)} sequence(s) · profile '
          f'{escape(", ".join(sorted(ds.profiles)))} · depth kind {escape(", ".join(sorted(ds.kinds)))}</small></h2>',
          _kpis(ds, broken)]
@@ -222,18 +222,18 @@ def _dataset_section(ds: DatasetQA, k: int, figures: dict[str, bytes | None], th
                     _metric_rows(ds, tmp, broken, [], tmp_lead)))
     # seams
     h.append("<h3>Window seams</h3>")
-    for note in sorted({n for q in ds.sequences for n in q.notes if n.startswith(("deptr-mot", "window seams"))}):
+    for note in sorted({n for q in ds.sequences for n in q.notes if n.startswith("window seams")}):
         h.append(f'<p class="note">{escape(note)}</p>')
     if figures.get("seams"):
         h.append(_img(figures["seams"], "window seams"))
-    seam = ["clip_spread_p95"] if deptr and ds.profiles == {"deptr-mot"} else \
+    seam = ["clip_spread_p95"] if ds.all_clips else \
         ["boundary_jump_mean", "boundary_jump_p95", "boundary_jump_ratio", "window_scale_min"] + (["clip_spread_p95"] if deptr else [])
 
     def seam_lead(q):
         if q is None:
             return lead(q) + ["<td></td>"]
         w = q.windows
-        text = f"{w['windows']} windows, {w['boundaries']} boundaries" if w else ("clips" if q.profile == "deptr-mot" else "-")
+        text = f"{w['windows']} windows, {w['boundaries']} boundaries" if w else ("clips" if q.clips else "-")
         return lead(q) + [f"<td>{escape(text)}</td>"]
 
     h.append(_table([("sequence", False), ("tracks", True), ("windows", False)] + [(m, True) for m in seam],

@@ -185,6 +185,7 @@ class SequenceQA:
     sequence: str
     dataset: str
     profile: str
+    clips: bool  # the shard holds training clips (the clip part of the layout: deptr-mot's)
     depth_kind: str
     teachers: dict[str, dict]  # role -> {name, stand_in, options}
     source: str
@@ -265,7 +266,7 @@ def _analyse(shard: Shard, feature_frames: int) -> tuple[SequenceQA, ShardValues
     seq = shard.sequence
     dataset = str(attrs.get("dataset", "(no dataset attribute)"))
     profile = shard.profile
-    deptr = profile == "deptr-mot"
+    deptr = shard.has_clips  # the clip part (deptr-mot): per-clip targets, empty masks at the trainer's 0
     kind = shard.depth_kind
     low, high = shard.norm
     span = high - low if np.isfinite(high - low) and high > low else np.nan
@@ -395,7 +396,8 @@ def _analyse(shard: Shard, feature_frames: int) -> tuple[SequenceQA, ShardValues
                 for j in first_per_group(idx[np.argsort(-jumps, kind="stable")], step_track, TOP_K):
                     outliers["boundary_jump"].push(steps[j], rec(int(step_at[j]), steps[j], "first frame of a window's region"))
     else:
-        notes.append("deptr-mot shard: one teacher call per training clip, no stitched windows, so no window seams; "
+        notes.append("window seams: a clip shard (deptr-mot) has one teacher call per training clip and no stitched "
+                     "windows, so no window seams; "
                      "the spread of each box's targets across the clips that hold it is reported instead")
         spread = _clip_spread(shard, n, span)
         if spread.size:
@@ -484,7 +486,7 @@ def _analyse(shard: Shard, feature_frames: int) -> tuple[SequenceQA, ShardValues
         "constant_tracks": label_health.constant_tracks, "tracks_tested": label_health.tracks_tested,
     }
     qa = SequenceQA(
-        path=str(shard.path), sequence=seq, dataset=dataset, profile=profile, depth_kind=kind.value, teachers=teachers,
+        path=str(shard.path), sequence=seq, dataset=dataset, profile=profile, clips=deptr, depth_kind=kind.value, teachers=teachers,
         source=source, image_size=(width, height), frames=num_frames, instances=n,
         tracks=int(np.unique(track).size), counts=counts, sums=sums, metrics={k: json_float(v) for k, v in metrics.items()},
         per_class=per_class, worst_tracks=worst_tracks, worst_frames=worst_frames, windows=windows,

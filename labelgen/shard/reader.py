@@ -21,7 +21,8 @@ import numpy as np
 
 from labelgen.errors import ShardError
 from labelgen.shard.hdf5 import open_hdf5
-from labelgen.shard.validate import structure_errors
+from labelgen.shard.layout import structure_errors
+from schemas import GENERIC_PROFILE
 from teachers.base import DepthKind
 
 # h5py's errors for an object or chunk it cannot read (see labelgen.shard.validate.READ_ERRORS)
@@ -349,8 +350,14 @@ class Shard:
 
     @property
     def profile(self) -> str:
-        """The labelling profile: ``default`` (also every schema v1 shard) or ``deptr-mot``."""
-        return str(self._raw_attrs().get("profile", "default"))
+        """The labelling profile's name (``default`` for every schema v1 shard)."""
+        return str(self._raw_attrs().get("profile", GENERIC_PROFILE))
+
+    @property
+    def has_clips(self) -> bool:
+        """Whether the shard holds training clips and per-clip targets (``clips/``, ``trainer/``:
+        the clip part of the layout, e.g. ``--profile deptr-mot``'s)."""
+        return "clips" in self.h5
 
     @property
     def clip_rows(self) -> np.ndarray:

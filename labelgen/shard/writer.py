@@ -31,11 +31,11 @@ from labelgen.atomic import (
     StorageError, fsync_dir, fsync_file, partial_path, signals_deferred, storage_errno, storage_message, track_partial,
     untrack_partial,
 )
-from labelgen.errors import ShardError
+from labelgen.errors import ConfigError, ShardError
 from labelgen.labels import HIST_BINS, QUANTILES, InstanceLabels, histograms
 from labelgen.mot.boxes import Boxes
-from labelgen.shard.validate import FEATURE_ENCODING_DTYPES, feature_scale_path
-from schemas import CURRENT_VERSION
+from labelgen.shard.layout import FEATURE_ENCODING_DTYPES, feature_scale_path
+from schemas import CURRENT_VERSION, GENERIC_PROFILE
 from teachers.base import DepthKind
 
 log = logging.getLogger("labelgen")
@@ -57,7 +57,23 @@ FEATURE_DTYPES = tuple(FEATURE_ENCODING_DTYPES)
 #: The HDF5 dtype each feature encoding is stored as (the validator's table).
 FEATURE_STORAGE = {name: np.dtype(stored) for name, stored in FEATURE_ENCODING_DTYPES.items()}
 INT8_MAX = 127  # symmetric int8: values -127..127 (-128 unused), value = q * scale
-DEFAULT_PROFILE = "default"
+
+
+@dataclass(frozen=True)
+class Storage:
+    """How a shard stores its maps: HDF5 compression of depth maps and of feature maps (one of
+    :data:`COMPRESSIONS`), and the feature encoding (one of :data:`FEATURE_DTYPES`)."""
+
+    depth_compression: str = "gzip"
+    feature_compression: str = "none"
+    feature_dtype: str = "float16"
+
+    def __post_init__(self) -> None:
+        for value in (self.depth_compression, self.feature_compression):
+            if value not in COMPRESSIONS:
+                raise ConfigError(f"unknown compression {value!r}; choose from {', '.join(COMPRESSIONS)}")
+        if self.feature_dtype not in FEATURE_DTYPES:
+            raise ConfigError(f"unknown feature dtype {self.feature_dtype!r}; choose from {', '.join(FEATURE_DTYPES)}")
 
 
 def compression_kwargs(name: str) -> dict[str, Any]:
@@ -524,7 +540,7 @@ class ShardWriter:
                 trainer.finish()
             root = self._file.attrs
             root["schema_version"] = CURRENT_VERSION
-            root["profile"] = DEFAULT_PROFILE
+            root["profile"] = GENERIC_PROFILE  # the profile's own name comes with attrs
             root["depth_kind"] = kind.value
             root["depth_norm_low"] = float(low)
             root["depth_norm_high"] = float(high)

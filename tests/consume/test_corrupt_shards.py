@@ -41,7 +41,7 @@ from labelgen.cli import main
 from labelgen.dataset import ShardWindowDataset
 from labelgen.errors import ShardError
 from labelgen.export import export_coco
-from labelgen.pipeline import RunConfig, run_dataset
+from labelgen.pipeline import RunConfig, run_dataset, DeptrMotProfile
 from labelgen.shard.reader import open_shard
 from labelgen.shard.validate import validate_shard
 
@@ -70,7 +70,7 @@ def bases(demo_root, tmp_path_factory) -> dict[str, Path]:
         checksum = {"fletcher32": True} if f["instances/depth"].fletcher32 else {}
         ds = f.create_dataset(f"features/{FEATURE}", data=values, chunks=(1, 8, 6, 8), **checksum)
         ds.attrs["stride"] = 16.0
-    config = RunConfig(depth="file", segmenter="file", profile="deptr-mot", trainer_inputs=("native",), save_depth=True)
+    config = RunConfig(depth="file", segmenter="file", save_depth=True, profile=DeptrMotProfile(trainer_inputs=("native",)))
     summary = run_dataset(demo_root, out / "deptr", config, progress=False)
     assert [r.status for r in summary.results] == ["done"], summary
     plain = without_checksums(default, out / "plain.h5")
@@ -300,7 +300,7 @@ CASES = [
     structure("depth_norm_low-a-string", set_attr("depth_norm_low", "low"), "depth_norm_low: expected float"),
     structure("missing-depth_norm_high", del_attr("depth_norm_high"), "missing root attribute depth_norm_high"),
     structure("config_hash-an-int", set_attr("config_hash", 7), "config_hash: expected str"),
-    structure("profile-banana", set_attr("profile", "banana"), "profile: 'banana' is not one of"),
+    structure("profile-banana", set_attr("profile", "banana"), "profile: 'banana' is not a known profile (known: default, deptr-mot"),
     structure("schema_version-99", set_attr("schema_version", 99), "no schema for shard version 99"),
     structure("schema_version-a-string", set_attr("schema_version", "2"), "schema_version: expected int"),
     structure("missing-schema_version", del_attr("schema_version"), "not a labelgen shard"),

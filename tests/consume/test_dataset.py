@@ -188,9 +188,9 @@ def test_bad_input_is_a_clear_error(shard_set, tmp_path):
 
 
 def test_real_mot17_shard_through_the_loader(mot17_mini, tmp_path):
-    from labelgen.pipeline import RunConfig, run_dataset
+    from labelgen.pipeline import RunConfig, run_dataset, DefaultProfile
 
-    config = RunConfig(depth="groundplane", segmenter="ellipse", window=2, stride=1, save_depth=True)
+    config = RunConfig(depth="groundplane", segmenter="ellipse", save_depth=True, profile=DefaultProfile(window=2, stride=1))
     result = run_dataset(mot17_mini, tmp_path, config, progress=False).results[0]
     ds = ShardWindowDataset(
         result.path, 4, 2, images=True, image_root=mot17_mini / "train", resize=(480, 270), depth_maps=True

@@ -110,9 +110,9 @@ def test_export_round_trips(shard_set, tmp_path):
 
 
 def test_real_mot17_file_names(mot17_mini, tmp_path):
-    from labelgen.pipeline import RunConfig, run_dataset
+    from labelgen.pipeline import RunConfig, run_dataset, DefaultProfile
 
-    config = RunConfig(depth="groundplane", segmenter="ellipse", window=2, stride=1)
+    config = RunConfig(depth="groundplane", segmenter="ellipse", profile=DefaultProfile(window=2, stride=1))
     path = run_dataset(mot17_mini, tmp_path, config, progress=False).results[0].path
     coco = coco_dict([path])
     assert [im["file_name"] for im in coco["images"]] == [f"MOT17-02-FRCNN/img1/{k:06d}.jpg" for k in range(1, 5)]
@@ -225,11 +225,11 @@ def test_file_names_follow_the_folder_and_are_checked_under_the_image_root(mot17
     """A folder renamed from its seqinfo name: file names still exist under the split folder."""
     import shutil
 
-    from labelgen.pipeline import RunConfig, run_dataset
+    from labelgen.pipeline import DefaultProfile, RunConfig, run_dataset
 
     split = tmp_path / "data" / "train"
     shutil.copytree(mot17_mini / "train" / "MOT17-02-FRCNN", split / "MOT17-02")
-    config = RunConfig(depth="groundplane", segmenter="ellipse", window=2, stride=1)
+    config = RunConfig(depth="groundplane", segmenter="ellipse", profile=DefaultProfile(window=2, stride=1))
     path = run_dataset(split, tmp_path / "shards", config, progress=False).results[0].path
     assert path.name == "MOT17-02.h5"
     coco = coco_dict([path])

@@ -19,7 +19,7 @@ from click.testing import CliRunner
 from labelgen.cli import main
 from labelgen.health import DEFAULT_GATES, MIN_TRACK_LABELS
 from labelgen.labels import FLAG_CLIPPED, FLAG_EMPTY_MASK, FLAG_SEGMENTER_FALLBACK
-from labelgen.pipeline import RunConfig, run_dataset
+from labelgen.pipeline import RunConfig, run_dataset, DeptrMotProfile
 from labelgen.qa.metrics import METRICS
 from labelgen.qa.stats import Reservoir, TopK, spearman
 from labelgen.synthetic import make_demo_sequence, truth_labels
@@ -34,8 +34,7 @@ def demo(tmp_path_factory):
     root = tmp_path_factory.mktemp("qa_demo")
     seq_dir = make_demo_sequence(root / "data")
     run_dataset(root / "data", root / "default", RunConfig(depth="file", segmenter="file"), progress=False)
-    run_dataset(root / "data", root / "deptr", RunConfig(profile="deptr-mot", depth="file", segmenter="file",
-                                                         trainer_inputs=("native",)), progress=False)
+    run_dataset(root / "data", root / "deptr", RunConfig(depth="file", segmenter="file", profile=DeptrMotProfile(trainer_inputs=("native",))), progress=False)
     return {"root": root, "seq_dir": seq_dir, "default": root / "default" / "DEMO-01.h5",
             "deptr": root / "deptr" / "DEMO-01.h5"}
 

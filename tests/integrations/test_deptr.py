@@ -19,7 +19,7 @@ from vda_recipe import within_tolerance
 from labelgen.alignment import loss_ready, loss_ready_for_input
 from labelgen.errors import ConfigError, ShardError
 from labelgen.integrations.deptr import DeptrClipDataset, alignment_loss_from_ready, collate, phase_input
-from labelgen.pipeline import RunConfig, run_dataset
+from labelgen.pipeline import RunConfig, run_dataset, DeptrMotProfile
 
 BOUND = 1e-4
 CLIPS = (1, 2)
@@ -154,7 +154,7 @@ def empty_mask_shard(tmp_path_factory, vda_checkpoint: Path) -> tuple[Path, int,
     assert (instance_map == 2).any()
     instance_map[instance_map == 2] = 0
     cv2.imwrite(str(path), instance_map)
-    config = RunConfig(profile="deptr-mot", depth=f"vda:checkpoint={vda_checkpoint}", segmenter="file", trainer_inputs=("native",))
+    config = RunConfig(depth=f"vda:checkpoint={vda_checkpoint}", segmenter="file", profile=DeptrMotProfile(trainer_inputs=("native",)))
     summary = run_dataset(root, root / "shards", config, progress=False, keep_going=False)
     assert [r.status for r in summary.results] == ["done"], summary
     return root / "shards" / "DEMO-01.h5", 3, 2

@@ -32,7 +32,7 @@ def label_samples(folder: Path) -> dict[str, Path]:
     the exact masks, loss-ready and raw features at the native input)."""
     import torch
 
-    from labelgen.pipeline import RunConfig, run_dataset
+    from labelgen.pipeline import RunConfig, run_dataset, DefaultProfile, DeptrMotProfile
     from labelgen.synthetic import make_demo_sequence
 
     threads = torch.get_num_threads()
@@ -41,9 +41,8 @@ def label_samples(folder: Path) -> dict[str, Path]:
         demo = make_demo_sequence(folder / "demo", num_frames=10, width=160, height=120, num_people=6, seed=3).parent
         runs = {
             "mot17-default": (MOT17_MINI, RunConfig()),
-            "demo-default": (demo, RunConfig(depth="file", segmenter="ellipse", window=4, stride=2, save_depth=True)),
-            "demo-deptr": (demo, RunConfig(depth="vda-random:input_size=112", segmenter="file", profile="deptr-mot",
-                                           trainer_inputs=("native",), feature_format="both")),
+            "demo-default": (demo, RunConfig(depth="file", segmenter="ellipse", save_depth=True, profile=DefaultProfile(window=4, stride=2))),
+            "demo-deptr": (demo, RunConfig(depth="vda-random:input_size=112", segmenter="file", profile=DeptrMotProfile(trainer_inputs=("native",), feature_format="both"))),
         }
         out = {}
         for name, (root, config) in runs.items():

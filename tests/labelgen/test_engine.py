@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 
 from labelgen import engine
+from labelgen.shard.frames import FrameSink
 from labelgen.errors import DataError
 from labelgen.labels import crops_are_cheaper, resize_depth_regions, resize_depth_to_image
 from labelgen.mot import Sequence
-from labelgen.pipeline import RunConfig, label_sequence
+from labelgen.pipeline import RunConfig, label_sequence, DefaultProfile
 from labelgen.shard.writer import ShardWriter
 from labelgen.windows import Stitcher, plan_label_windows
 from teachers import registry
@@ -128,7 +129,8 @@ def demo_seq(demo_root) -> Sequence:
     ],
 )
 def test_serial_and_overlapped_engines_write_identical_shards_on_the_demo(demo_seq, tmp_path, depth, segmenter, extra):
-    config = RunConfig(depth=depth, segmenter=segmenter, window=4, stride=2, **extra)
+    windows = {k: extra.pop(k) for k in list(extra) if k == "keep_overlaps"}
+    config = RunConfig(depth=depth, segmenter=segmenter, **extra, profile=DefaultProfile(window=4, stride=2, **windows))
     paths = {}
     for overlap in (False, True):
         paths[overlap] = tmp_path / f"{overlap}.h5"
@@ -142,7 +144,7 @@ def test_serial_and_overlapped_engines_write_identical_shards_on_the_demo(demo_s
 
 @pytest.mark.parametrize("decode_workers", [0, 2])
 def test_serial_and_overlapped_engines_write_identical_shards_on_a_1080p_sequence(hd_seq, tmp_path, decode_workers):
-    config = RunConfig(window=4, stride=3, features=("code",), save_depth=True)
+    config = RunConfig(features=("code",), save_depth=True, profile=DefaultProfile(window=4, stride=3))
     paths = {}
     for overlap in (False, True):
         paths[overlap] = tmp_path / f"{overlap}.h5"
@@ -184,9 +186,9 @@ class TensorEllipse(SlowEllipse):
 
 def test_labels_on_the_device_equal_the_host_labels_with_tensor_outputs(hd_seq, tmp_path):
     pytest.importorskip("torch")
-    config = RunConfig(window=4, stride=3, features=("code",), save_depth=True)
     paths = {}
     for labels_on in ("host", "device"):
+        config = RunConfig(features=("code",), save_depth=True, profile=DefaultProfile(window=4, stride=3, labels_on=labels_on))
         paths[labels_on] = tmp_path / f"{labels_on}.h5"
         depth, segmenter = TensorDepth(), TensorEllipse()
         calls = []
@@ -194,7 +196,7 @@ def test_labels_on_the_device_equal_the_host_labels_with_tensor_outputs(hd_seq, 
         segmenter._segment_many_on_device = (
             lambda r, real=segmenter._segment_many_on_device: calls.append("masks") or real(r)
         )
-        label_sequence(hd_seq, depth, segmenter, config, paths[labels_on], labels_on=labels_on)
+        label_sequence(hd_seq, depth, segmenter, config, paths[labels_on])
         windows = len(plan_label_windows(hd_seq.num_frames, 4, 3))
         assert calls.count("depth") == (windows if labels_on == "device" else 0)
         assert calls.count("masks") == (windows if labels_on == "device" else 0)  # a window's frames at once
@@ -205,13 +207,14 @@ def test_labels_on_the_device_equal_the_host_labels_with_tensor_outputs(hd_seq, 
 @pytest.mark.parametrize("overlap", [False, True])
 def test_labels_on_the_device_equal_the_host_labels_with_host_teachers(demo_seq, tmp_path, depth, segmenter, overlap):
     pytest.importorskip("torch")
-    config = RunConfig(depth=depth, segmenter=segmenter, window=4, stride=2, save_depth=True)
     paths = {}
     for labels_on in ("host", "device"):  # the stand-ins return host arrays: uploaded for the labels
+        config = RunConfig(depth=depth, segmenter=segmenter, save_depth=True,
+                           profile=DefaultProfile(window=4, stride=2, labels_on=labels_on))
         paths[labels_on] = tmp_path / f"{labels_on}.h5"
         label_sequence(
             demo_seq, registry.build_depth(depth), registry.build_segmenter(segmenter), config, paths[labels_on],
-            overlap=overlap, labels_on=labels_on,
+            overlap=overlap,
         )
     assert_same_labels(paths["host"], paths["device"])
     for labels_on, recorded in (("host", "host"), ("device", "cpu")):  # the device of a CPU teacher
@@ -235,17 +238,15 @@ def test_device_labels_that_disagree_with_numpy_stop_the_run(demo_seq, tmp_path,
         return replace(labels, depth=(labels.depth * np.float32(1.001)).astype(np.float32))
 
     monkeypatch.setattr(labels_torch, "compute_labels_torch", off_by_a_bit)
-    config = RunConfig(depth="file", segmenter="box", window=4, stride=2)
+    config = RunConfig(depth="file", segmenter="box", profile=DefaultProfile(window=4, stride=2, labels_on="device"))
     out = tmp_path / "out.h5"
     with pytest.raises(ConfigError, match=r"labels computed on cpu differ from numpy's on the same depth and masks "
                                           r"\(sequence DEMO-01, frame 1\): depth: up to 1\.0e-03 relative "
                                           r"\(allowed 1e-05\); rerun with --labels-on host"):
-        label_sequence(demo_seq, registry.build_depth("file"), registry.build_segmenter("box"), config, out,
-                       labels_on="device")
+        label_sequence(demo_seq, registry.build_depth("file"), registry.build_segmenter("box"), config, out)
     assert calls == [1] and not out.exists()  # checked on the first frame, nothing written
     monkeypatch.setattr(labels_torch, "compute_labels_torch", lambda *a, **k: calls.append(1) or real(*a, **k))
-    label_sequence(demo_seq, registry.build_depth("file"), registry.build_segmenter("box"), config, out,
-                   labels_on="device")
+    label_sequence(demo_seq, registry.build_depth("file"), registry.build_segmenter("box"), config, out)
     assert out.exists() and len(calls) == 1 + demo_seq.num_frames
 
 
@@ -282,7 +283,7 @@ def test_every_window_holds_its_own_frames(demo_seq, tmp_path, overlap, padded):
     calls = []
     original = teacher.predict
     teacher.predict = lambda window, features=(): calls.append(tuple(window.frames)) or original(window, features)
-    label_sequence(demo_seq, teacher, registry.build_segmenter("box"), RunConfig(window=4, stride=3), tmp_path / "s.h5",
+    label_sequence(demo_seq, teacher, registry.build_segmenter("box"), RunConfig(profile=DefaultProfile(window=4, stride=3)), tmp_path / "s.h5",
                    overlap=overlap)
     if padded:
         assert calls[-1] == (10, 10, 10, 10)
@@ -353,7 +354,7 @@ def test_a_failing_stage_is_raised_naming_the_sequence_and_leaves_no_shard_and_n
     before = threading.active_count()
     out = tmp_path / "out"
     with pytest.raises(expected[0], match=expected[1]) as info:
-        label_sequence(hd_seq, depth, segmenter, RunConfig(window=4, stride=2), out / "HD-01.h5", overlap=overlap)
+        label_sequence(hd_seq, depth, segmenter, RunConfig(profile=DefaultProfile(window=4, stride=2)), out / "HD-01.h5", overlap=overlap)
     assert f"labelgen: sequence HD-01 failed in the {stage} stage" in info.value.__notes__
     assert list(out.iterdir()) == []  # no shard, no temp file
     assert threading.active_count() == before, [t.name for t in threading.enumerate()]  # joined, not left to end
@@ -364,7 +365,7 @@ def test_a_failure_stops_the_other_stages_promptly(hd_seq, tmp_path):
     segmenter = SlowEllipse(delay=0.02)
     started = time.perf_counter()
     with pytest.raises(RuntimeError):
-        label_sequence(hd_seq, depth, segmenter, RunConfig(window=4, stride=1), tmp_path / "x.h5")
+        label_sequence(hd_seq, depth, segmenter, RunConfig(profile=DefaultProfile(window=4, stride=1)), tmp_path / "x.h5")
     assert time.perf_counter() - started < 5
     assert len(depth.calls) == 2  # the teacher stopped at its failure
     assert segmenter.calls <= 4  # the first window's final frames at most, not the sequence's
@@ -395,7 +396,7 @@ def test_keyboard_interrupt_aborts_cleanly(hd_seq, tmp_path, where):
                 raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        label_sequence(hd_seq, depth, SlowEllipse(), RunConfig(window=4, stride=2), out / "HD-01.h5", on_frame=on_frame)
+        label_sequence(hd_seq, depth, SlowEllipse(), RunConfig(profile=DefaultProfile(window=4, stride=2)), out / "HD-01.h5", on_frame=on_frame)
     assert list(out.iterdir()) == []
     assert threading.active_count() == before, [t.name for t in threading.enumerate()]  # joined, not left to end
 
@@ -424,7 +425,7 @@ def test_no_more_than_max_windows_are_in_flight(hd_seq, tmp_path):
     job = engine.Job(hd_seq, depth, seg, windows, Stitcher(depth.kind))
     max_windows = 3
     with ShardWriter(tmp_path / "x.h5", hd_seq.num_frames) as writer:
-        totals = engine.run(job, writer, overlap=True, max_windows=max_windows)
+        totals = engine.run(job, FrameSink(writer, hd_seq), overlap=True, max_windows=max_windows)
     assert totals.peak_windows == max_windows  # reached, never passed
     for number, done in ahead:
         if number >= max_windows:  # its array came back only after window number - max_windows was segmented

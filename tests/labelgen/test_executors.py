@@ -23,8 +23,10 @@ from hypothesis import strategies as st
 
 from labelgen.cli import main
 from labelgen.errors import ConfigError
-from labelgen.executors import assign_shards, check_executor, hash_shard, parse_shard, RayOptions, shard_key
-from labelgen.pipeline import RunConfig, run_dataset
+from labelgen.run.config import RayOptions, RunOptions
+from labelgen.run.executor import get_executor
+from labelgen.run.split import assign_shards, hash_shard, parse_shard, shard_key
+from labelgen.pipeline import RunConfig, run_dataset, DefaultProfile
 from labelgen.synthetic import make_demo_sequence
 
 RAY_TIMEOUT_S = 240  # the whole Ray module: cluster start, both runs, shutdown
@@ -158,7 +160,7 @@ def test_run_dataset_shards_label_every_sequence_once(tmp_path):
 ])
 def test_executor_option_errors(executor, device, options, message):
     with pytest.raises(ConfigError, match=re.escape(message)):
-        check_executor(executor, device, options)
+        get_executor(RunOptions(device=device, executor=executor, ray=options))
 
 
 def test_missing_ray_is_one_config_error_with_the_pip_command(monkeypatch, tmp_path):
@@ -243,7 +245,7 @@ def test_ray_writes_the_same_shards_as_the_local_executor(ray_cluster, tmp_path,
     import tqdm.auto
 
     root = _make_root(tmp_path / "data", [("R-A", 10), ("R-B", 6), ("R-C", 8)])
-    config = RunConfig(window=4, stride=2, save_depth=True)
+    config = RunConfig(save_depth=True, profile=DefaultProfile(window=4, stride=2))
     local = run_dataset(root, tmp_path / "local", config, progress=False)
     monkeypatch.setattr(tqdm.auto, "tqdm", _Bar)
     _Bar.instances.clear()

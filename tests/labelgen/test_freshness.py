@@ -26,14 +26,14 @@ from labelgen import fingerprint as fp
 from labelgen.cli import main
 from labelgen.errors import ConfigError
 from labelgen.lock import ShardLock, lock_path
-from labelgen.pipeline import RunConfig, run_dataset
+from labelgen.pipeline import RunConfig, run_dataset, DefaultProfile
 from labelgen.shard.validate import validate_shard
 from labelgen.synthetic import make_demo_sequence
 from teachers import registry
 from teachers.base import Option
 from teachers.depth.file import FileDepth
 
-CONFIG = RunConfig(depth="file", segmenter="box", window=4, stride=2)
+CONFIG = RunConfig(depth="file", segmenter="box", profile=DefaultProfile(window=4, stride=2))
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -199,7 +199,7 @@ def test_a_replaced_checkpoint_at_the_same_path_is_redone(data, tmp_path, labell
     )
     checkpoint = tmp_path / "weights.pth"
     checkpoint.write_bytes(b"weights v1" * 1000)
-    config = RunConfig(depth=f"ckpt-file:checkpoint={checkpoint}", segmenter="box", window=4, stride=2)
+    config = RunConfig(depth=f"ckpt-file:checkpoint={checkpoint}", segmenter="box", profile=DefaultProfile(window=4, stride=2))
     out = tmp_path / "out"
     assert _only(labelled(data, out, config)).status == "done"
     with h5py.File(out / "DEMO-01.h5") as f:
@@ -432,7 +432,7 @@ def test_concurrent_runs_with_two_configs_leave_whole_shards_and_say_what_they_r
     names = _make_root(tmp_path / "data", 4)
     out = tmp_path / "out"
     out.mkdir()
-    hashes = {stride: RunConfig(depth="file", segmenter="box", window=4, stride=stride).config_hash() for stride in (1, 2)}
+    hashes = {stride: RunConfig(depth="file", segmenter="box", profile=DefaultProfile(window=4, stride=stride)).config_hash() for stride in (1, 2)}
     procs: list[subprocess.Popen] = []
     try:
         with ShardLock(out / "SEQ-0.h5"):  # held by this test: both runs skip it, naming this process

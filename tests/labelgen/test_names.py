@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import labelgen
-import labelgen.pipeline
+import labelgen.run.freshness
 import labelgen.shard.hdf5
 import labelgen.shard.reader
 import labelgen.shard.validate
@@ -96,7 +96,7 @@ def opened(monkeypatch):
         seen.append(Path(path))
         return real(path, mode)
 
-    for module in (labelgen.shard.reader, labelgen.shard.validate, labelgen.pipeline):
+    for module in (labelgen.shard.reader, labelgen.shard.validate, labelgen.run.freshness):
         assert module.open_hdf5 is real  # each imports it by name: patched in each
         monkeypatch.setattr(module, "open_hdf5", spy)
     return seen
@@ -136,7 +136,7 @@ def test_flag_bits_are_named_only_in_labels():
     assert offenders == []
 
 
-@pytest.mark.parametrize("module", ["shard/validate.py", "demo.py", "qa/metrics.py"])
+@pytest.mark.parametrize("module", ["shard/contents.py", "demo.py", "qa/metrics.py"])
 def test_flag_readers_import_the_labels_constants(module):
     source = (PACKAGE / module).read_text()
     assert re.search(r"^from labelgen\.labels import .*\b(FLAG_|FLAGGED|count_flagged)", source, re.MULTILINE), module

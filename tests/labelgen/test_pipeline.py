@@ -10,7 +10,7 @@ import pytest
 from labelgen import open_shard
 from labelgen.errors import ConfigError, DataError
 from labelgen.mot import Sequence
-from labelgen.pipeline import RunConfig, label_sequence, run_dataset
+from labelgen.pipeline import RunConfig, label_sequence, run_dataset, DefaultProfile
 from labelgen.shard.validate import validate_shard
 from labelgen.synthetic import truth_labels
 from teachers import registry
@@ -19,7 +19,7 @@ from teachers.depth.file import FileDepth
 
 
 def test_exact_depth_and_exact_masks_reproduce_the_truth(demo_root, tmp_path):
-    config = RunConfig(depth="file", segmenter="file", window=4, stride=2)
+    config = RunConfig(depth="file", segmenter="file", profile=DefaultProfile(window=4, stride=2))
     summary = run_dataset(demo_root, tmp_path, config, progress=False)
     assert summary.count("done") == 1
     shard_path = tmp_path / "DEMO-01.h5"
@@ -38,7 +38,7 @@ def test_exact_depth_and_exact_masks_reproduce_the_truth(demo_root, tmp_path):
 
 
 def test_shard_round_trip_through_open_shard(demo_root, tmp_path):
-    run_dataset(demo_root, tmp_path, RunConfig(depth="file", segmenter="ellipse", window=4, stride=2, save_depth=True), progress=False)
+    run_dataset(demo_root, tmp_path, RunConfig(depth="file", segmenter="ellipse", save_depth=True, profile=DefaultProfile(window=4, stride=2)), progress=False)
     seq = Sequence.open(demo_root / "train" / "DEMO-01")
     with open_shard(tmp_path / "DEMO-01.h5") as shard:
         assert shard.num_frames == seq.num_frames == 10
@@ -75,21 +75,21 @@ def test_a_failure_mid_sequence_leaves_no_shard_and_no_partial_file(demo_root, t
     seq = Sequence.open(demo_root / "train" / "DEMO-01")
     out = tmp_path / "DEMO-01.h5"
     with pytest.raises(DataError, match="boom"):
-        label_sequence(seq, FileDepth(**registry.resolve("depth", "file")[1]), _FailingSegmenter(5), RunConfig(window=4, stride=2), out)
+        label_sequence(seq, FileDepth(**registry.resolve("depth", "file")[1]), _FailingSegmenter(5), RunConfig(profile=DefaultProfile(window=4, stride=2)), out)
     assert list(tmp_path.iterdir()) == []
 
 
 def test_rerun_skips_complete_shards_and_force_redoes_them(demo_root, tmp_path):
-    config = RunConfig(depth="file", segmenter="box", window=4, stride=2)
+    config = RunConfig(depth="file", segmenter="box", profile=DefaultProfile(window=4, stride=2))
     run_dataset(demo_root, tmp_path, config, progress=False)
     shard = tmp_path / "DEMO-01.h5"
     stamp = shard.stat().st_mtime_ns
     again = run_dataset(demo_root, tmp_path, config, progress=False)
     assert again.results[0].status == "skipped" and "up to date" in again.results[0].reason
     assert shard.stat().st_mtime_ns == stamp
-    changed = run_dataset(demo_root, tmp_path, RunConfig(depth="file", segmenter="box", window=4, stride=1), progress=False)
+    changed = run_dataset(demo_root, tmp_path, RunConfig(depth="file", segmenter="box", profile=DefaultProfile(window=4, stride=1)), progress=False)
     assert changed.results[0].status == "done"
-    forced = run_dataset(demo_root, tmp_path, RunConfig(depth="file", segmenter="box", window=4, stride=1), progress=False, force=True)
+    forced = run_dataset(demo_root, tmp_path, RunConfig(depth="file", segmenter="box", profile=DefaultProfile(window=4, stride=1)), progress=False, force=True)
     assert forced.results[0].status == "done"
 
 
@@ -107,7 +107,7 @@ def test_window_longer_than_the_teacher_accepts(demo_root, tmp_path):
     seq = Sequence.open(demo_root / "train" / "DEMO-01")
     teacher = Short(**registry.resolve("depth", "file")[1])
     with pytest.raises(ConfigError, match="--window 5 is longer than depth teacher 'file' accepts \\(at most 4 frames\\)"):
-        label_sequence(seq, teacher, registry.build_segmenter("box"), RunConfig(window=5, stride=2), tmp_path / "x.h5")
+        label_sequence(seq, teacher, registry.build_segmenter("box"), RunConfig(profile=DefaultProfile(window=5, stride=2)), tmp_path / "x.h5")
 
 
 def test_unknown_feature_is_a_clear_error(demo_root, tmp_path):
@@ -132,7 +132,7 @@ def test_features_are_stored_per_frame_as_float16(demo_root, tmp_path, monkeypat
                         registry.Entry("feature-code", registry.DEPTH, "test_pipeline:_FeatureDepth"))
     seq = Sequence.open(demo_root / "train" / "DEMO-01")
     teacher = registry.build_depth("feature-code")
-    config = RunConfig(depth="feature-code", window=4, stride=3, features=("code",))
+    config = RunConfig(depth="feature-code", features=("code",), profile=DefaultProfile(window=4, stride=3))
     label_sequence(seq, teacher, registry.build_segmenter("box"), config, tmp_path / "f.h5")
     assert validate_shard(tmp_path / "f.h5") == []
     with h5py.File(tmp_path / "f.h5") as f:
@@ -164,7 +164,7 @@ def test_test_split_without_gt_is_skipped_with_a_message(tmp_path):
 
 
 def test_mot17_mini_with_stand_ins(mot17_mini, tmp_path):
-    summary = run_dataset(mot17_mini, tmp_path, RunConfig(depth="groundplane", segmenter="ellipse", window=2, stride=1), progress=False)
+    summary = run_dataset(mot17_mini, tmp_path, RunConfig(depth="groundplane", segmenter="ellipse", profile=DefaultProfile(window=2, stride=1)), progress=False)
     assert summary.count("done") == 1
     assert summary.instances == 88
     shard = tmp_path / "MOT17-02-FRCNN.h5"
@@ -200,7 +200,7 @@ def test_per_frame_depth_teachers_run_windows_side_by_side(demo_root, tmp_path):
     teacher.predict = lambda window, features=(): calls.append(list(window.frames)) or real(window, features)
     seq = Sequence.open(demo_root / "train" / "DEMO-01")
     segmenter = registry.build_segmenter("box")
-    label_sequence(seq, teacher, segmenter, RunConfig(window=8, stride=2), tmp_path / "a.h5", input_fingerprint="{}")
+    label_sequence(seq, teacher, segmenter, RunConfig(profile=DefaultProfile(window=8, stride=2)), tmp_path / "a.h5", input_fingerprint="{}")
     predicted = [f for frames in calls for f in frames]
     assert sorted(set(predicted)) == list(range(1, seq.num_frames + 1))
     assert len(predicted) <= seq.num_frames + 8  # the last window may overlap the one before

@@ -14,7 +14,7 @@ from labelgen import open_shard
 from labelgen.cli import main
 from labelgen.clips import last_clip_of_row, plan_training_clips
 from labelgen.errors import ConfigError
-from labelgen.pipeline import RunConfig, run_dataset
+from labelgen.pipeline import RunConfig, run_dataset, DeptrMotProfile
 from labelgen.profiles.deptr_mot import resolve_input, trainer_boxes
 from labelgen.shard.validate import validate_shard
 from teachers.base import SegmentRequest
@@ -40,7 +40,7 @@ def test_trainer_input_names() -> None:
         with pytest.raises(ConfigError, match="expected HxW"):
             resolve_input(bad, (1920, 1080))
     with pytest.raises(ConfigError, match="repeat"):
-        RunConfig(depth="groundplane", segmenter="ellipse", profile="deptr-mot", trainer_inputs=("native", "native"))
+        RunConfig(depth="groundplane", segmenter="ellipse", profile=DeptrMotProfile(trainer_inputs=("native", "native")))
     with pytest.raises(ConfigError, match="no loss-ready form"):
         RunConfig(depth="groundplane", segmenter="ellipse", profile="deptr-mot", features=("layer_1",))
 
@@ -97,7 +97,7 @@ def test_stand_ins_on_mot17_mini_write_valid_v2(mot17_mini: Path, tmp_path: Path
 
 
 def test_too_short_sequences_are_skipped(demo_root: Path, tmp_path: Path) -> None:
-    config = RunConfig(depth="file", segmenter="file", profile="deptr-mot", clip_length=6, clip_interval=2, trainer_inputs=("native",))
+    config = RunConfig(depth="file", segmenter="file", profile=DeptrMotProfile(clip_length=6, clip_interval=2, trainer_inputs=("native",)))
     with pytest.raises(ConfigError, match="nothing to label in 1 sequence"):
         run_dataset(demo_root, tmp_path, config, progress=False)
     summary = run_dataset(demo_root, tmp_path, config, progress=False, allow_empty=True)
@@ -106,7 +106,7 @@ def test_too_short_sequences_are_skipped(demo_root: Path, tmp_path: Path) -> Non
 
 
 def test_depth_reading_segmenter_is_refused(demo_root: Path, tmp_path: Path) -> None:
-    config = RunConfig(depth="file", segmenter="occluder", profile="deptr-mot", trainer_inputs=("native",))
+    config = RunConfig(depth="file", segmenter="occluder", profile=DeptrMotProfile(trainer_inputs=("native",)))
     with pytest.raises(ConfigError, match="reads the frame's depth"):
         run_dataset(demo_root, tmp_path, config, progress=False, keep_going=False)
 
@@ -115,7 +115,7 @@ def test_real_teacher_without_trainer_path_is_refused(demo_root: Path, tmp_path:
     from teachers.depth.groundplane import GroundPlaneDepth
 
     monkeypatch.setattr(GroundPlaneDepth, "frames_are_independent", False)
-    config = RunConfig(depth="groundplane", segmenter="file", profile="deptr-mot", trainer_inputs=("native",))
+    config = RunConfig(depth="groundplane", segmenter="file", profile=DeptrMotProfile(trainer_inputs=("native",)))
     with pytest.raises(ConfigError, match="does not support the deptr-mot profile"):
         run_dataset(demo_root, tmp_path, config, progress=False)
     assert not list(tmp_path.iterdir())  # refused before anything was written
@@ -123,7 +123,7 @@ def test_real_teacher_without_trainer_path_is_refused(demo_root: Path, tmp_path:
 
 def test_exact_depth_gives_exact_targets(demo_root: Path, tmp_path: Path) -> None:
     """file depth + file masks at native size: every target is the masked mean of the metre map."""
-    config = RunConfig(depth="file", segmenter="file", profile="deptr-mot", trainer_inputs=("native",))
+    config = RunConfig(depth="file", segmenter="file", profile=DeptrMotProfile(trainer_inputs=("native",)))
     summary = run_dataset(demo_root, tmp_path, config, progress=False, keep_going=False)
     path = summary.results[0].path
     assert validate_shard(path) == []

@@ -8,9 +8,8 @@ from click.testing import CliRunner
 
 from labelgen.cli import main
 from labelgen.errors import ConfigError
-from labelgen.pipeline import RunConfig, run_dataset
-from labelgen.profiles import PROFILES, get_profile
-from labelgen.profiles.base import OPTION_FLAGS
+from labelgen.pipeline import DefaultProfile, DeptrMotProfile, RunConfig, run_dataset
+from labelgen.profiles import profile_class, profile_names
 
 DEFAULT_ONLY = "is not read by --profile deptr-mot (it runs one teacher call per training clip of --clip-length frames --clip-interval apart); it is read by --profile default"
 DEPTR_ONLY = "is not read by --profile default (it runs labelgen's windows of --window frames every --stride, stitched into one depth per frame); it is read by --profile deptr-mot"
@@ -41,39 +40,49 @@ def test_the_cli_refuses_an_option_nothing_reads(demo_root, tmp_path, args, mess
 
 
 @pytest.mark.parametrize("fields, message", [
-    ({"profile": "deptr-mot", "window": 16}, f"window (--window) {DEFAULT_ONLY}"),
-    ({"profile": "deptr-mot", "keep_overlaps": True}, f"keep_overlaps (--keep-overlaps) {DEFAULT_ONLY}"),
-    ({"clip_length": 3}, f"clip_length (--clip-length) {DEPTR_ONLY}"),
-    ({"trainer_inputs": ("native",)}, f"trainer_inputs (--trainer-input) {DEPTR_ONLY}"),
     ({"depth_compression": "lzf"}, "depth_compression (--depth-compression) is not read without --save-depth"),
     ({"feature_dtype": "int8"}, "feature_dtype (--feature-dtype) is not read: this run stores no feature maps"),
+    ({"feature_compression": "gzip", "profile": "deptr-mot"},
+     "feature_compression (--feature-compression) is not read: this run stores no feature maps"),
 ])
-def test_python_refuses_a_field_the_profile_does_not_read(fields, message):
+def test_python_refuses_an_option_the_run_does_not_read(fields, message):
     with pytest.raises(ConfigError) as err:
         RunConfig(depth="file", segmenter="box", **fields)
     assert str(err.value).startswith(message)
 
 
+def test_a_profile_takes_only_its_own_settings():
+    """In Python another profile's option cannot even be written: a profile's settings are its fields."""
+    with pytest.raises(TypeError, match="unexpected keyword argument 'window'"):
+        DeptrMotProfile(window=16)
+    with pytest.raises(TypeError, match="unexpected keyword argument 'clip_length'"):
+        DefaultProfile(clip_length=3)
+    with pytest.raises(TypeError, match="unexpected keyword argument 'window'"):
+        RunConfig(window=16)
+
+
 def test_options_that_apply_are_accepted():
     RunConfig(depth="file", segmenter="box", save_depth=True, depth_compression="lzf")
-    RunConfig(depth="file", segmenter="box", profile="deptr-mot", clip_length=3, trainer_inputs=("native",))
-    config = RunConfig(depth="file", segmenter="box", profile="deptr-mot", save_depth=True, depth_compression="none")
-    assert get_profile("deptr-mot").options_read(config) >= {"depth_compression", "clip_length", "trainer_inputs"}
+    RunConfig(depth="file", segmenter="box", profile=DeptrMotProfile(clip_length=3, trainer_inputs=("native",)))
+    config = RunConfig(depth="vda-random", segmenter="box", profile="deptr-mot", feature_dtype="int8")
+    assert config.stored_features() == ("layer_2", "layer_3", "layer_4")  # the alignment loss's maps by default
 
 
-def test_labels_on_is_refused_in_python_under_deptr_mot(demo_root, tmp_path):
-    config = RunConfig(depth="file", segmenter="box", profile="deptr-mot", trainer_inputs=("native",))
-    with pytest.raises(ConfigError, match=r"^labels_on \(--labels-on\) is not read by --profile deptr-mot"):
+def test_an_option_of_no_run_is_refused_in_python(demo_root, tmp_path):
+    config = RunConfig(depth="file", segmenter="box", profile=DeptrMotProfile(trainer_inputs=("native",)))
+    with pytest.raises(ConfigError, match=r"^run_dataset: unknown option\(s\) labels_on; known: "):
         run_dataset(demo_root, tmp_path / "out", config, progress=False, labels_on="host")
+    with pytest.raises(TypeError, match="unexpected keyword argument 'labels_on'"):
+        DeptrMotProfile(labels_on="host")
     assert not (tmp_path / "out").exists()
 
 
-def test_every_profile_reads_only_options_it_names():
-    """The vocabulary is one table: every option a profile declares has a flag to name it by."""
-    for name in PROFILES:
-        assert get_profile(name).reads <= set(OPTION_FLAGS), name
-    readers = [get_profile(name).reads for name in PROFILES]
-    assert not set.intersection(*map(set, readers))  # what one profile reads alone, the others do not
+def test_each_flag_is_one_profiles_and_every_setting_has_one():
+    flags = {}
+    for name in profile_names():
+        for field_name, (_, spec) in profile_class(name).option_specs().items():
+            assert spec.flag.startswith("--") and spec.help, (name, field_name)
+            assert flags.setdefault(spec.flag, name) == name, f"{spec.flag} is declared by two profiles"
 
 
 @pytest.mark.parametrize("args, message", [

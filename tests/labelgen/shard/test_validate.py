@@ -8,14 +8,14 @@ import pytest
 from click.testing import CliRunner
 
 from labelgen.cli import main
-from labelgen.pipeline import RunConfig, run_dataset
+from labelgen.pipeline import RunConfig, run_dataset, DefaultProfile
 from labelgen.shard.validate import validate_shard
 
 
 @pytest.fixture(scope="module")
 def good_shard(demo_root, tmp_path_factory):
     out = tmp_path_factory.mktemp("shards")
-    run_dataset(demo_root, out, RunConfig(depth="file", segmenter="ellipse", window=4, stride=2, save_depth=True), progress=False)
+    run_dataset(demo_root, out, RunConfig(depth="file", segmenter="ellipse", save_depth=True, profile=DefaultProfile(window=4, stride=2)), progress=False)
     return out / "DEMO-01.h5"
 
 

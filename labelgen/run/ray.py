@@ -1,22 +1,7 @@
-"""Scale-out: which sequences a job-array task labels (``--shard I/N``), and where the sequences of
-a run are labelled (``--executor local|ray``).
-
-**Shards of a job array.** ``--shard I/N`` is 0-based: tasks ``0/N`` .. ``N-1/N`` together label
-every sequence exactly once (Slurm: ``--array=0-<N-1>`` and ``--shard
-$SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT``). The split (:func:`assign_shards`) balances the
-frames to label and depends only on each sequence's path relative to ROOT and its frame count:
-sequences sorted longest first (ties by path), each to the task with the fewest frames so far
-(ties: fewest sequences, then lowest index). Every task discovers the same list, so every task
-computes the same split, on any machine. A sequence that cannot be opened has no frame count: it
-goes to task ``sha256(path) mod N``, which reports it failed. The tasks must see the same dataset
-and options (ROOT, ``--sequences``/``--seqmap``, filters); a sequence added between tasks may move
-others, which the shards' locks and freshness make harmless (a shard already written is skipped,
-one being written is skipped or waited for), and a rerun of the array labels what is left.
-
-**Ray.** :func:`run_ray` hands sequences, longest first, to Ray actors as they become free: one
+"""The ``ray`` executor (:class:`RayExecutor`) hands sequences, longest first, to Ray actors as they become free: one
 actor per GPU (``--device cuda``; ``--gpus-per-worker`` GPUs each) or ``--workers`` CPU actors.
 Each actor builds the teachers once from their specs and labels its sequences through
-:func:`labelgen.pipeline._label_job`, the code the local executor runs (the shard's lock, the
+:func:`labelgen.run.job.label_job`, the code the local executor runs (the shard's lock, the
 freshness check under it, the temp file and rename), so the workers write the shards themselves:
 ROOT and ``--out`` must be on a filesystem every node sees at the same path. A sequence that fails
 (a data error, or its worker dying) is reported in the summary and the others go on; a dead worker
@@ -26,8 +11,6 @@ sent to the driver's progress bar. Ray is an optional extra, imported only here,
 
 from __future__ import annotations
 
-import hashlib
-import heapq
 import logging
 import os
 import signal
@@ -35,103 +18,29 @@ import socket
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
-from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable
+from typing import Any, Callable
 
 from labelgen.errors import ConfigError, LabelgenError
-
-if TYPE_CHECKING:  # pipeline imports this module; workers import pipeline when they start
-    from labelgen.pipeline import SequenceResult, _Job, _RunContext
+from labelgen.run.config import RayOptions, RunOptions
+from labelgen.run.executor import Executor
+from labelgen.run.job import RunContext, SequenceJob, SequenceResult, build_teachers, label_job
 
 log = logging.getLogger("labelgen")
 
-EXECUTORS = ("local", "ray")
 RAY_EXTRA = 'pip install "labelgen[ray]"  (or: pip install "ray[default]>=2.9")'
 
-_SHARD_RULE = (
-    "--shard takes I/N with 0 <= I < N (0-based: --shard 0/N .. --shard N-1/N cover every sequence once; "
-    "with Slurm, --array=0-<N-1> and --shard $SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT)"
-)
 
+class RayExecutor(Executor):
+    """The sequences on Ray actors (see the module docstring)."""
 
-# -- --shard I/N -------------------------------------------------------------------------------
+    name = "ray"
+    reads = frozenset({"address", "workers", "gpus_per_worker"})
 
+    def check(self, options: RunOptions) -> None:
+        check_ray_options(options.device, options.ray)
 
-def check_shard(shard: tuple[int, int], text: str | None = None) -> tuple[int, int]:
-    """``shard`` as (index, count) if 0 <= index < count, else a ConfigError stating the rule."""
-    shown = text if text is not None else "/".join(str(v) for v in shard) if isinstance(shard, tuple) else repr(shard)
-    try:
-        index, count = shard
-    except (TypeError, ValueError):
-        raise ConfigError(f"--shard {shown}: {_SHARD_RULE}") from None
-    if isinstance(index, bool) or isinstance(count, bool) or not isinstance(index, int) or not isinstance(count, int):
-        raise ConfigError(f"--shard {shown}: {_SHARD_RULE}")
-    if count < 1:
-        raise ConfigError(f"--shard {shown}: N must be at least 1; {_SHARD_RULE}")
-    if not 0 <= index < count:
-        raise ConfigError(f"--shard {shown}: I must be 0..{count - 1}; {_SHARD_RULE}")
-    return index, count
-
-
-def parse_shard(text: str) -> tuple[int, int]:
-    """``"I/N"`` -> (I, N), checked (:func:`check_shard`)."""
-    parts = str(text).strip().split("/")
-    if len(parts) != 2:
-        raise ConfigError(f"--shard {text}: {_SHARD_RULE}")
-    try:
-        index, count = (int(p.strip()) for p in parts)
-    except ValueError:
-        raise ConfigError(f"--shard {text}: {_SHARD_RULE}") from None
-    return check_shard((index, count), text)
-
-
-def shard_key(path: Path, root: Path) -> str:
-    """A sequence's key in the split: its folder relative to ROOT, '/'-separated (the folder's
-    name when ROOT is the sequence itself)."""
-    path, root = Path(path), Path(root)
-    try:
-        rel = path.relative_to(root).as_posix()
-    except ValueError:
-        rel = path.name
-    return rel if rel not in ("", ".") else path.name
-
-
-def hash_shard(key: str, count: int) -> int:
-    """The task of a sequence that has no frame count: ``sha256(key) mod count``."""
-    return int.from_bytes(hashlib.sha256(key.encode("utf-8")).digest()[:8], "big") % count
-
-
-def assign_shards(items: list[tuple[str, int]], count: int) -> list[int]:
-    """The task (0..count-1) of each (key, frames) item: longest first, ties by key, each to the
-    task with the fewest frames so far (then the fewest items, then the lowest index).
-
-    Depends only on the items (not their order, nor the machine); keys must be unique.
-    """
-    if count < 1:
-        raise ConfigError(f"--shard: N must be at least 1; {_SHARD_RULE}")
-    order = sorted(range(len(items)), key=lambda k: (-int(items[k][1]), items[k][0]))
-    heap = [(0, 0, task) for task in range(count)]  # (frames, items, task)
-    out = [0] * len(items)
-    for k in order:
-        frames, n, task = heapq.heappop(heap)
-        out[k] = task
-        heapq.heappush(heap, (frames + max(int(items[k][1]), 0), n + 1, task))
-    return out
-
-
-# -- --executor ---------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class RayOptions:
-    """``--ray-address`` (None: $RAY_ADDRESS if set, else a new local Ray instance; ``auto``: the
-    running cluster), ``--workers`` (actors; default one per GPU, or one per CPU without
-    ``--device cuda``) and ``--gpus-per-worker`` (default 1 with ``--device cuda``)."""
-
-    address: str | None = None
-    workers: int | None = None
-    gpus_per_worker: float | None = None
+    def run(self, ctx: RunContext, jobs: list[SequenceJob], bar: Any = None) -> list[SequenceResult]:
+        return run_ray(ctx, jobs, ctx.options.ray, bar)
 
 
 def import_ray() -> Any:
@@ -143,17 +52,9 @@ def import_ray() -> Any:
     return ray
 
 
-def check_executor(executor: str, device: str, options: RayOptions) -> None:
-    """ConfigErrors for a bad ``--executor`` combination, before anything runs; with ``ray``,
-    also imports Ray (a missing Ray is the pip command)."""
-    if executor not in EXECUTORS:
-        raise ConfigError(f"--executor {executor}: choose from {', '.join(EXECUTORS)}")
-    if executor != "ray":
-        for name, value in (("--ray-address", options.address), ("--workers", options.workers),
-                            ("--gpus-per-worker", options.gpus_per_worker)):
-            if value is not None:
-                raise ConfigError(f"{name} is not read by --executor {executor}; it needs --executor ray")
-        return
+def check_ray_options(device: str, options: RayOptions) -> None:
+    """ConfigErrors for bad Ray options, before anything runs; imports Ray (a missing Ray is the
+    pip command)."""
     if options.workers is not None and options.workers < 1:
         raise ConfigError(f"--workers {options.workers}: must be at least 1")
     if options.gpus_per_worker is not None:
@@ -242,13 +143,11 @@ class _Worker:
         finally:
             logger.handlers[:] = []
 
-    def setup(self, ctx: "_RunContext", log_level: int) -> tuple[str, list[tuple[int, str]]]:
-        from labelgen.pipeline import _build_teachers
-
+    def setup(self, ctx: RunContext, log_level: int) -> tuple[str, list[tuple[int, str]]]:
         self._ctx, self._level = ctx, log_level
 
         def build() -> str:
-            self._teachers = _build_teachers(ctx.config, ctx.device)
+            self._teachers = build_teachers(ctx.config, ctx.options.device)
             return f"pid {os.getpid()} on {socket.gethostname()}"
 
         return self._relayed(log_level, build)
@@ -257,14 +156,12 @@ class _Worker:
         """Answered once the call before it has returned (an actor runs one call at a time)."""
         return os.getpid()
 
-    def label(self, index: int, job: "_Job", progress: Any) -> tuple["SequenceResult", list[tuple[int, str]]]:
-        from labelgen.pipeline import _label_job
-
+    def label(self, index: int, job: SequenceJob, progress: Any) -> tuple[SequenceResult, list[tuple[int, str]]]:
         reporter = _Reporter(progress, index)
 
-        def work() -> "SequenceResult":
+        def work() -> SequenceResult:
             try:
-                return _label_job(self._ctx, job, *self._teachers, on_frame=reporter)
+                return label_job(self._ctx, job, *self._teachers, on_frame=reporter)
             finally:
                 reporter.flush()
 
@@ -347,22 +244,20 @@ def _plan_workers(ray: Any, device: str, options: RayOptions, jobs: int) -> tupl
 
 
 def run_ray(
-    ctx: "_RunContext",
-    jobs: list["_Job"],
+    ctx: RunContext,
+    jobs: list[SequenceJob],
     options: RayOptions,
     bar: Any = None,
     *,
     cancel_grace: float = 30.0,
     poll: float = 0.5,
-) -> list["SequenceResult"]:
+) -> list[SequenceResult]:
     """Label ``jobs`` on Ray actors (see the module's docstring); the results in ``jobs``' order.
 
     ``bar`` (a tqdm bar or None) advances by the frames the workers report. On an error that
     stops the run (or Ctrl-C), the sequences in flight are cancelled (their temp files removed)
     for up to ``cancel_grace`` seconds, then the actors are killed.
     """
-    from labelgen.pipeline import SequenceResult
-
     ray = import_ray()
     from ray.exceptions import RayActorError, RayError, RayTaskError
 
@@ -377,7 +272,7 @@ def run_ray(
     received: list[int] = []
     restore = _remember_signals(received)
     try:
-        count, need = _plan_workers(ray, ctx.device, options, len(jobs))
+        count, need = _plan_workers(ray, ctx.options.device, options, len(jobs))
         Worker = ray.remote(_Worker).options(max_restarts=0, **need)
         progress = ray.remote(_Progress).options(num_cpus=0).remote()
         queue = deque(sorted(range(len(jobs)), key=lambda k: (-jobs[k].seq.num_frames, jobs[k].seq.name)))
@@ -439,7 +334,7 @@ def run_ray(
                         raise LabelgenError(f"ray: a worker failed to load the teachers: {error!r}") from exc
                     # An unexpected error in one sequence: report it (the worker's traceback
                     # in the log), keep the worker.
-                    if not ctx.keep_going:
+                    if not ctx.options.keep_going:
                         raise
                     log.error("failed %s: worker error: %r\n%s", jobs[k].seq.name, error, exc)
                     finish(k, SequenceResult(jobs[k].seq.name, "failed", f"worker error: {error!r}"))
@@ -449,7 +344,7 @@ def run_ray(
                     why = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
                     if kind == "label":
                         reason = f"its Ray worker died ({type(exc).__name__}: {why})"
-                        if not ctx.keep_going:
+                        if not ctx.options.keep_going:
                             raise LabelgenError(f"{jobs[k].seq.name}: {reason}") from None
                         log.error("failed %s: %s", jobs[k].seq.name, reason)
                         finish(k, SequenceResult(jobs[k].seq.name, "failed", reason))
@@ -539,26 +434,3 @@ def _stop(ray: Any, pending: dict, actors: dict, progress: Any, grace: float, sh
     finally:
         if shutdown:
             ray.shutdown()
-
-
-def label_locally(ctx: "_RunContext", jobs: list["_Job"], teachers: tuple[Any, Any], bar: Any = None) -> list["SequenceResult"]:
-    """The local executor: the sequences one after another here, with ``teachers`` (depth,
-    segmenter) built once by the caller."""
-    from labelgen.pipeline import _label_job
-
-    results = []
-    for job in jobs:
-        done = 0
-
-        def on_frame() -> None:
-            nonlocal done
-            done += 1
-            if bar is not None:
-                bar.update()
-
-        if bar is not None:
-            bar.set_description(job.seq.name)
-        results.append(_label_job(ctx, job, *teachers, on_frame=on_frame))
-        if bar is not None and job.seq.num_frames > done:
-            bar.update(job.seq.num_frames - done)
-    return results
