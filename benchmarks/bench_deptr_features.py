@@ -18,7 +18,7 @@ from pathlib import Path
 import h5py
 import torch
 
-from labelgen.pipeline import RunConfig, run_dataset, DeptrMotProfile
+from labelgen.pipeline import DeptrMotProfile, RunConfig, run_dataset
 from teachers.depth.vda.model import VideoDepthAnything
 
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "MOT17-mini"

@@ -39,7 +39,8 @@ from labelgen.labels import QUANTILES, InstanceLabels  # noqa: E402
 from labelgen.mot.boxes import Boxes  # noqa: E402
 from labelgen.mot.images import load_rgb  # noqa: E402
 from labelgen.shard.reader import open_shard  # noqa: E402
-from labelgen.shard.writer import FEATURE_DTYPES, ShardWriter  # noqa: E402
+from labelgen.shard.encoding import FEATURE_DTYPES  # noqa: E402
+from labelgen.shard.writer import ShardWriter  # noqa: E402
 from teachers.base import DepthKind, WindowInput  # noqa: E402
 from teachers.registry import build_depth  # noqa: E402
 from teachers.depth.vda.model import VideoDepthAnything  # noqa: E402

@@ -50,7 +50,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from labelgen.mot import Sequence as MotSequence  # noqa: E402
-from labelgen.pipeline import RunConfig, label_sequence  # noqa: E402, DefaultProfile
+from labelgen.pipeline import DefaultProfile, RunConfig, label_sequence  # noqa: E402
 from teachers.base import (  # noqa: E402
     DepthKind, DepthPrediction, DepthTeacher, FeatureMap, MaskSet, SegmentRequest, Segmenter, WindowInput, place,
 )

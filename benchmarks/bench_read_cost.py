@@ -32,7 +32,8 @@ from torch.utils.data import DataLoader, Subset
 from labelgen.dataset import ShardWindowDataset, collate_windows, read_frame_labels
 from labelgen.labels import QUANTILES, InstanceLabels
 from labelgen.mot.boxes import Boxes
-from labelgen.shard.writer import COMPRESSIONS, ShardWriter
+from labelgen.shard.storage import COMPRESSIONS
+from labelgen.shard.writer import ShardWriter
 from teachers.base import DepthKind
 
 FEATURES = {"layer_2": ((96, 74, 132), 7.0), "layer_3": ((192, 37, 66), 14.0)}  # name -> ((C, h, w), stride)

@@ -243,7 +243,7 @@ def pipeline_rows(sizes: Sizes, device: str, tmp: Path, smoke: bool, repeats: in
     from labelgen.labels import compute_labels
     from labelgen.labels_torch import compute_labels_torch
     from labelgen.mot import Sequence
-    from labelgen.pipeline import RunConfig, label_sequence, DefaultProfile
+    from labelgen.pipeline import DefaultProfile, RunConfig, label_sequence
     from labelgen.windows import plan_label_windows
     from teachers.base import MaskSet, WindowInput
     from teachers.segment.sam2 import Sam2Segmenter

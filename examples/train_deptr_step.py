@@ -29,7 +29,7 @@ from torch.utils.data import DataLoader
 
 from labelgen.alignment import depth_target_loss
 from labelgen.integrations.deptr import DeptrBatch, DeptrClipDataset, alignment_loss_from_ready, collate
-from labelgen.pipeline import RunConfig, run_dataset, DeptrMotProfile
+from labelgen.pipeline import DeptrMotProfile, RunConfig, run_dataset
 from labelgen.synthetic import make_demo_sequence
 
 DETECTOR_CHANNELS = 256  # D-FINE's decoder memory maps, strides 8 / 16 / 32

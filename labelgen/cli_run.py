@@ -22,7 +22,8 @@ from labelgen.profiles import profile_class, profile_names
 from labelgen.profiles.registry import BUILT_IN
 from labelgen.run.config import RunConfig, RunOptions
 from labelgen.run.executor import EXECUTORS
-from labelgen.shard.writer import COMPRESSIONS, FEATURE_DTYPES
+from labelgen.shard.encoding import FEATURE_DTYPES
+from labelgen.shard.storage import COMPRESSIONS
 
 log = logging.getLogger("labelgen")
 

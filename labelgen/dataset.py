@@ -1,69 +1,7 @@
 """Training-time access to shards: a PyTorch ``Dataset`` of frame windows, and its collate.
 
-:class:`ShardWindowDataset` yields windows of ``window`` (B) consecutive frames of one sequence,
-starting every ``stride`` (S) frames (the paper's loader: B=2/S=1, or B=4/S=2). Windows start at
-0, S, 2S, ... while B frames remain, so they never cross sequences; when (F - B) is not a
-multiple of S the last few frames start no window. A sequence shorter than B gives one window
-of all its frames (``short="whole"``, the default) or none (``short="skip"``).
-
-A sample is ``{"sequence": str, "shard": str, "frames": [frame, ...]}``; with
-``target_format="labelgen"`` (the default) each frame is a dict:
-
-* ``image`` (only with ``images=True``): (3, H, W) RGB, uint8 or float32 in [0, 1]
-  (``image_dtype``), resized to ``resize`` = (width, height) if given;
-* ``boxes`` (N, 4) float32 x, y, w, h in original image pixels (as in the shard, unchanged by
-  ``resize``), or in output image pixels with ``augment``; ``boxes_cxcywh`` (N, 4) float32
-  centre x, centre y, w, h divided by the (output) image width/height (what DETR-family losses
-  use; invariant to resizing);
-* ``track_ids``, ``classes`` (N,) int64 (gt MOT classes); ``visibility`` (N,) float32;
-* ``depth``, ``depth_median`` (N,) float32 in units of the shard's ``depth_kind`` (NaN = no
-  valid depth); ``depth_norm`` (N,) float32 in [0, 1], 0 = near, with the sequence's constants;
-* ``depth_hist`` (N, 10) float32; ``mask_pixels`` (N,) int32; ``flags`` (N,) uint8;
-* ``features``: ``{name: (C, h, w) float32}`` for the names asked for, decoded from whatever
-  ``--feature-dtype`` stored (float16, float32, bfloat16, int8);
-* ``depth_map`` (only with ``depth_maps=True``): (h, w) float32 teacher depth;
-* ``sequence``, ``frame`` (gt frame number), ``frame_index`` (row in the shard), ``image_path``
-  (relative to the sequence folder), ``orig_size`` and ``size`` (2,) int64 (height, width)
-  before and after ``resize`` / ``augment``.
-
-With ``target_format="dfine"`` a frame carries what the D-FINE / DepTR-MOT trainer's
-dataloader gives per frame, plus the depth targets:
-
-* ``labels`` (N,) int64: the gt class (the authors' raw category ids), or ``label_map[class]``;
-* ``boxes`` (N, 4) float32: centre x, centre y, w, h divided by the output image width/height
-  (after ``augment``), clamped to [0, 1];
-* ``image_id`` (1,) int64: 1-based, counting every frame of every shard in the order the shards
-  were given, then frame order (the ids of ``labelgen export-coco`` over the same shard list;
-  frames that start no window still count);
-* ``area`` (N,) float32: w * h of the shard box in original image pixels (the COCO ``area``,
-  not rescaled by augmentation); ``iscrowd`` (N,) int64 zeros;
-* ``orig_size`` (2,) int64 **[width, height]** of the original image (as D-FINE; the labelgen
-  format uses [height, width]);
-* ``depth`` (N, 1) float32: the soft depth label; ``depth_valid`` (N,) bool: it is finite;
-* ``track_ids``, ``sequence``, ``frame``, ``frame_index``, ``image_path``, ``features``,
-  ``depth_map`` and ``image`` as above.
-
-``augment`` (a :mod:`labelgen.augment` transform, e.g. ``Compose([RandomCrop((0.6, 1.0)),
-Resize((960, 544)), HorizontalFlip(0.5)])``) draws one plan per window, applied to every frame
-of it: images, boxes, depth maps and feature maps move together (see :mod:`labelgen.augment`
-for the crop and resampling conventions and the output feature grid). Boxes that leave the
-crop are clipped; those with no area left are dropped, with their row of every per-instance
-key. Per-instance labels (depth, visibility, flags, ...) are never changed. Feature maps of a
-flipped image are the flipped feature maps, an approximation: a ViT's features of a mirrored
-image are not exactly mirrored features. With ``seed`` the draw of window i is a function of
-(seed, epoch, i) (:meth:`ShardWindowDataset.set_epoch`), the same in any worker; without it
-each draw is fresh.
-
-HDF5 handles are opened lazily, in the process that reads: the dataset holds only paths and a
-small per-shard index (frame numbers, image names, instance offsets, attributes), and opens a
-shard on its first ``__getitem__`` in a process (tracked by pid), so it works with
-``DataLoader(num_workers > 0)`` under fork or spawn.
-
-Both opens (the index in ``__init__``, each process's handle) go through the checked
-:func:`~labelgen.shard.reader.open_shard`, and every read through
-:func:`~labelgen.shard.reader.read_dataset`: a broken shard (schema, attributes, offsets; a
-chunk that fails its checksum or decompression; a shard rewritten with other sizes since the
-index was read) is a :class:`~labelgen.errors.ShardError` naming the file and the dataset.
+The sample layout (the keys of each frame in the ``labelgen`` and ``dfine`` target formats), the
+augmentation and the per-process opening of shards are described in docs/training_datasets.md.
 """
 
 from __future__ import annotations
@@ -150,27 +88,33 @@ class ShardIndex:
     @classmethod
     def read(cls, path: str | Path) -> "ShardIndex":
         with open_shard(path) as shard:
-            attrs = shard.attrs
-            frames = shard.frames
-            for key in ("depth_kind", "depth_norm_low", "depth_norm_high"):
-                if key not in attrs:
-                    raise ShardError(f"{shard.path}: attribute {key} is missing")
-            _warn_undefined_norm(shard)
-            return cls(
-                path=shard.path,
-                sequence=shard.sequence,
-                depth_kind=shard.depth_kind,
-                norm=shard.norm,
-                image_size=shard_image_size(attrs, shard.path),
-                frame=frames["frame"],
-                image=tuple(str(s) for s in frames["image"]),
-                instance_start=frames["instance_start"],
-                instance_count=frames["instance_count"],
-                classes=tuple(int(c) for c in np.unique(shard.read("instances/class"))),
-                feature_names=tuple(shard.feature_names),
-                has_depth=shard.has_depth,
-                source=attrs.get("source"),
-            )
+            return cls.of(shard)
+
+    @classmethod
+    def of(cls, shard: Any) -> "ShardIndex":
+        """The index of an open :class:`labelgen.shard.reader.Shard` (every training dataset's: this
+        one's, :class:`labelgen.integrations.deptr.DeptrClipDataset`'s)."""
+        attrs = shard.attrs
+        frames = shard.frames
+        for key in ("depth_kind", "depth_norm_low", "depth_norm_high"):
+            if key not in attrs:
+                raise ShardError(f"{shard.path}: attribute {key} is missing")
+        _warn_undefined_norm(shard)
+        return cls(
+            path=shard.path,
+            sequence=shard.sequence,
+            depth_kind=shard.depth_kind,
+            norm=shard.norm,
+            image_size=shard_image_size(attrs, shard.path),
+            frame=frames["frame"],
+            image=tuple(str(s) for s in frames["image"]),
+            instance_start=frames["instance_start"],
+            instance_count=frames["instance_count"],
+            classes=tuple(int(c) for c in np.unique(shard.read("instances/class"))),
+            feature_names=tuple(shard.feature_names),
+            has_depth=shard.has_depth,
+            source=attrs.get("source"),
+        )
 
     @property
     def num_frames(self) -> int:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from labelgen.labels import count_flagged
-from labelgen.pipeline import RunConfig, run_dataset, DefaultProfile, DeptrMotProfile
+from labelgen.pipeline import DefaultProfile, DeptrMotProfile, RunConfig, run_dataset
 from labelgen.shard.reader import open_shard
 from labelgen.synthetic import make_demo_sequence, truth_labels
 

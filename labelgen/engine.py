@@ -1,57 +1,11 @@
 """The default profile's label engine: the teacher works on window k+1 while window k is
 stitched, segmented, labelled and written.
 
-Six stages, each a function of one item, joined in order::
-
-    decode  ->  teacher  ->  stitch  ->  segment  ->  label  ->  write
-    windows     windows      frames      frames       frames     frames
-
-* **decode**: each window's new frames are decoded (by ``decode_workers`` threads) into a
-  preallocated ring of frames (:class:`FrameRing`) in which every window is a contiguous
-  (T, H, W, 3) uint8 view and shares the frames it has in common with the previous window:
-  no window is ever stacked, a frame is decoded once.
-* **teacher**: ``depth_teacher.predict`` on each window, in order.
-* **stitch**: the predictions stitched into one final depth per frame
-  (:class:`labelgen.windows.Stitcher`, fitted on a subsample), and the segmenter requests of
-  the frames the window finalises (their images views of the ring).
-* **segment**: the segmenter's call on those frames together (``segment_many``: SAM 2 batches
-  its image encoder over them), and nothing else, so that on an accelerator one call follows
-  another with next to no gap.
-* **label**: the depth resized to the image grid inside the boxes only
-  (:func:`labelgen.labels.resize_depth_regions`), the per-instance labels, the normalisation
-  sample.
-* **write**: :meth:`labelgen.shard.frames.FrameSink.add_frame`, frame after frame, in the calling
-  thread (the sink writes the shard and keeps the frame accounting).
-
-Labels on the device (``Job.label_device``, e.g. ``"cuda:0"``): the teachers are asked to keep
-their outputs where they computed them (``predict``/``segment_many`` with ``keep_on_device``),
-the stitch runs on those tensors, and the label stage resizes the depth and computes the labels
-there (:mod:`labelgen.labels_torch`); what comes back to the host is the labels, the
-normalisation sample, the feature maps and, with ``save_depth``, the depth (pinned,
-non-blocking: :mod:`teachers.transfer`). A teacher that cannot keep its outputs on the device
-returns host arrays, which are uploaded. The same code runs on CPU tensors (``"cpu"``), which
-is what the tests compare with the host path (labels equal to float rounding, 1e-5). On the
-first frame with boxes of every sequence the device labels are checked against numpy's on the
-same depth and masks (copied back once): a device whose kernels disagree stops the run with a
-ConfigError instead of writing labels that are silently wrong.
-
-Overlapped (the default), decode, teacher, stitch, segment and label each run in a thread of
-their own, joined by bounded queues (:data:`DECODED_QUEUE` windows between decode and teacher,
-one between teacher and stitch and one between stitch and segment, :data:`FRAME_QUEUE` frames
-after that), and the write stage runs
-in the calling thread, so that a Ctrl-C or a stop signal arrives where the writer's context
-manager removes the temp file. Memory stays flat: at most ``max_windows`` windows are in flight
-(decoded and not yet segmented), in a ring of 2 T + (max_windows - 1) S frames allocated once.
-Threads are enough: the heavy calls (OpenCV, torch, h5py, numpy's large loops, a CUDA call)
-release the GIL.
-
-A failure anywhere stops everything: the failing stage sets a stop flag that every stage checks
-between items and while it waits on a queue or for room in the ring; the calling thread then joins
-every thread and re-raises the first failure itself, the same exception, with a note naming the
-sequence and the stage (``labelgen: sequence MOT17-02 failed in the teacher stage``).
-
-Serial (``overlap=False``): the same stage functions, called one after another in the calling
-thread, decoding included: the reference the overlapped engine's shards equal.
+Six stages joined in order (decode -> teacher -> stitch -> segment -> label -> write), overlapped
+in threads joined by bounded queues or run one after another (``overlap=False``, the reference);
+labels on the host or on the teacher's device (``Job.label_device``); a failure anywhere stops
+every stage and is raised here naming the sequence and the stage. The design, stage by stage:
+docs/engine.md.
 """
 
 from __future__ import annotations
@@ -73,6 +27,7 @@ from labelgen.labels import (
 )
 from labelgen.mot import Sequence
 from labelgen.mot.sequence import Frame
+from labelgen.ring import POLL, FrameRing, _Stopped
 from labelgen.windows import FinalFrame, Stitcher, Window
 from teachers.base import DepthPrediction, DepthTeacher, MaskSet, SegmentRequest, Segmenter, WindowInput
 from teachers.checks import is_tensor
@@ -85,12 +40,6 @@ DECODED_QUEUE = 2
 MAX_WINDOWS = DECODED_QUEUE + 3
 #: Frames queued between segment and label, and between label and write.
 FRAME_QUEUE = 8
-#: How often (seconds) a stage waiting on a queue looks at the stop flag.
-POLL = 0.05
-
-
-class _Stopped(Exception):
-    """Another stage failed (or the caller stopped): leave quietly."""
 
 
 @dataclass
@@ -145,113 +94,6 @@ class Totals:
                 except StopIteration:
                     return
             yield result
-
-
-# -- window arrays -------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class _Placement:
-    """Where a window's frames go in the ring, and what fills them."""
-
-    begin: int  # ring slot of the window's first frame
-    loads: tuple[tuple[int, int], ...]  # (ring slot, frame index) to decode
-    copies: tuple[tuple[int, int], ...]  # (ring slot, ring slot it copies), in order, after the loads
-    need: int  # windows that must be segmented before this one is written
-
-
-class FrameRing:
-    """The frames of the windows in flight, in one preallocated (L, H, W, 3) uint8 array.
-
-    Each window is a contiguous view ``frames[begin:begin + T]`` (what ``WindowInput.images``
-    gets; it is valid while the window is in flight: a teacher or segmenter must not keep it).
-    A window that starts d frames after the previous one is placed d slots after it, so the
-    frames they share are already in place: every frame is decoded once and put in the ring
-    once, and no window is stacked; only when a window would run past the end does it start
-    over at slot 0, and then its shared frames are copied (once per lap of the ring). The placement of every window is planned up
-    front (the windows are known), with what must be decoded or copied, and how many windows
-    the segment stage must be done with before a window may be written: no more than
-    ``max_windows`` windows are ever in flight, and no window overwrites the frames of one still
-    being predicted or segmented. :meth:`wait_for_room` waits for that, or raises
-    :class:`_Stopped` once ``stop`` is set; without ``stop`` (the serial engine) it never waits.
-    """
-
-    def __init__(self, windows: list[Window], frame_shape: tuple[int, ...], max_windows: int,
-                 stop: threading.Event | None = None) -> None:
-        self.max_windows, self._stop = max(2, max_windows), stop
-        length = max((len(w.indices) for w in windows), default=1)
-        steps = [b.start - a.start for a, b in zip(windows, windows[1:])]
-        # The windows in flight span at most T + (max_windows - 1) S slots, and a window
-        # starting over at slot 0 needs T more that none of them uses.
-        capacity = 2 * length + (self.max_windows - 1) * max(steps, default=0)
-        while (placements := self._plan(windows, capacity)) is None:
-            capacity += length  # ends: with no window starting over, none overwrites another
-        self.placements = placements
-        self.frames = np.empty((capacity, *frame_shape), np.uint8)
-        self._segmented = 0  # windows the segment stage is done with (in order)
-        self.peak = 0  # the most windows in flight at once
-        self._cond = threading.Condition()
-
-    def _plan(self, windows: list[Window], capacity: int) -> list[_Placement] | None:
-        placements: list[_Placement] = []
-        for k, window in enumerate(windows):
-            previous: tuple[int, ...] = ()  # the previous window's frames, from ring slot ``before``
-            before = begin = 0
-            if k:
-                previous, before = windows[k - 1].indices, placements[k - 1].begin
-                begin = before + window.start - windows[k - 1].start
-                if begin + len(window.indices) > capacity:
-                    begin = 0
-            loads, copies, placed = [], [], {}
-            for slot, index in enumerate(window.indices):
-                position = begin + slot
-                if 0 <= position - before < len(previous) and previous[position - before] == index:
-                    placed.setdefault(index, position)  # shared with the previous window, in place
-                elif index in placed:  # a padded window repeats its last frame
-                    copies.append((position, placed[index]))
-                elif index in previous:  # shared, but this window starts over at slot 0
-                    copies.append((position, before + previous.index(index)))
-                    placed[index] = position
-                else:
-                    loads.append((position, index))
-                    placed[index] = position
-            written = [position for position, _ in loads + copies]
-            conflict = -1
-            for j in range(k - 1, max(-1, k - self.max_windows - 1), -1):
-                first, count = placements[j].begin, len(windows[j].indices)
-                if any(first <= position < first + count for position in written):
-                    conflict = j
-                    break
-            if k and conflict == k - 1:  # it would overwrite the window it shares frames with
-                return None
-            need = max(conflict + 1, k - self.max_windows + 1, 0)
-            placements.append(_Placement(begin, tuple(loads), tuple(copies), need))
-        return placements
-
-    def view(self, window: Window) -> np.ndarray:
-        """``window``'s frames, (T, H, W, 3) uint8, read-only (teachers see the ring itself)."""
-        begin = self.placements[window.number].begin
-        view = self.frames[begin : begin + len(window.indices)]
-        view.flags.writeable = False
-        return view
-
-    def wait_for_room(self, window: Window) -> None:
-        """Wait until ``window``'s frames may be written."""
-        need = self.placements[window.number].need
-        with self._cond:
-            while self._segmented < need:
-                if self._stop is None:
-                    raise RuntimeError(f"window {window.number} waits for window {need - 1}, which is not done")
-                if self._stop.is_set():
-                    raise _Stopped
-                self._cond.wait(POLL)
-            self.peak = max(self.peak, window.number + 1 - self._segmented)
-
-    def segmented(self, window: Window) -> None:
-        """The segment stage is done with ``window``'s frames."""
-        with self._cond:
-            self._segmented = window.number + 1
-            self._cond.notify_all()
 
 
 # -- what passes between the stages --------------------------------------------------------------

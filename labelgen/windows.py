@@ -1,4 +1,4 @@
-"""Sliding windows over a sequence, a bounded frame cache, and cross-window depth stitching.
+"""Sliding windows over a sequence, and cross-window depth stitching.
 
 Windows (the paper's B frames every S frames):
 
@@ -24,10 +24,8 @@ arithmetic is numpy's float32 arithmetic, so both give the same values.
 
 from __future__ import annotations
 
-from collections import OrderedDict
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Iterator
+from typing import Iterator
 
 import numpy as np
 
@@ -81,53 +79,6 @@ def plan_label_windows(num_frames: int, window: int, stride: int, policy: str = 
         final = starts[number + 1] if number + 1 < len(starts) else num_frames
         windows.append(Window(number, span, final))
     return windows
-
-
-class FrameCache:
-    """Decoded frames by index, least recently used dropped first; ``capacity`` bounds memory.
-
-    With ``workers`` > 0, :meth:`prefetch` decodes frames in background threads (OpenCV releases
-    the GIL while decoding), so the next window's images are ready when the teacher is done
-    with the current one.
-    """
-
-    def __init__(self, load: Callable[[int], np.ndarray], capacity: int, workers: int = 0) -> None:
-        self._load = load
-        self.capacity = max(1, capacity)
-        self._items: OrderedDict[int, np.ndarray | Future] = OrderedDict()
-        self._pool = ThreadPoolExecutor(workers, thread_name_prefix="decode") if workers > 0 else None
-        self.decoded = 0  # how many times an image was actually decoded
-
-    def _insert(self, index: int, item: np.ndarray | Future) -> None:
-        self._items[index] = item
-        while len(self._items) > self.capacity:
-            self._items.popitem(last=False)
-
-    def prefetch(self, indices: Iterable[int]) -> None:
-        """Start decoding the frames among ``indices`` that are not cached (no-op without workers)."""
-        if self._pool is None:
-            return
-        for index in indices:
-            if index not in self._items:
-                self.decoded += 1
-                self._insert(index, self._pool.submit(self._load, index))
-
-    def get(self, index: int) -> np.ndarray:
-        item = self._items.get(index)
-        if item is None:
-            self.decoded += 1
-            image = self._load(index)
-            self._insert(index, image)
-            return image
-        self._items.move_to_end(index)
-        if isinstance(item, Future):
-            item = item.result()  # re-raises a decoding error here, in the caller
-            self._items[index] = item
-        return item
-
-    def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
 
 
 def fit_overlap_scale_shift(source: np.ndarray, target: np.ndarray) -> tuple[float, float]:

@@ -54,7 +54,7 @@ def deptr_parity_shard(tmp_path_factory, vda_checkpoint) -> Path:
     raw and loss-ready features in float32, clip depths saved)."""
     import deptr_fixture
 
-    from labelgen.pipeline import RunConfig, run_dataset, DeptrMotProfile
+    from labelgen.pipeline import DeptrMotProfile, RunConfig, run_dataset
 
     root = tmp_path_factory.mktemp("deptr_parity")
     deptr_fixture.parity_sequence(root)

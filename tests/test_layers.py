@@ -47,6 +47,91 @@ def imports(root: Path = REPO) -> list[tuple[str, str, int]]:
     return found
 
 
+def _type_checking_lines(tree: ast.AST) -> set[int]:
+    """Lines of imports under ``if TYPE_CHECKING:`` (for annotations only: they never run)."""
+    lines: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and getattr(node.test, "id", getattr(node.test, "attr", None)) == "TYPE_CHECKING":
+            for child in node.body:
+                lines.update(range(child.lineno, (child.end_lineno or child.lineno) + 1))
+    return lines
+
+
+def module_graph(root: Path = REPO) -> dict[str, set[str]]:
+    """Module -> the modules of either package it imports when it runs (module level or inside a
+    function; not under ``if TYPE_CHECKING``), each import resolved to the module it names."""
+    modules = {_module_name(root, path) for package in PACKAGES for path in (root / package).rglob("*.py")}
+    skipped: dict[str, set[int]] = {}
+    for package in PACKAGES:
+        for path in (root / package).rglob("*.py"):
+            skipped[_module_name(root, path)] = _type_checking_lines(ast.parse(path.read_text(encoding="utf-8")))
+    out: dict[str, set[str]] = {m: set() for m in modules}
+    for module, name, line in imports(root):
+        if line in skipped.get(module, set()):
+            continue
+        target = name
+        while target not in modules and "." in target:  # ``from pkg.mod import name``: the module
+            target = target.rsplit(".", 1)[0]
+        if target in modules and target != module:
+            out[module].add(target)
+    return out
+
+
+def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected groups of more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+    counter = [0]
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            group = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                group.append(w)
+                if w == v:
+                    break
+            if len(group) > 1:
+                found.append(sorted(group))
+
+    sys.setrecursionlimit(max(sys.getrecursionlimit(), 10_000))
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_import_cycle_anywhere() -> None:
+    """No two modules import each other, directly or around a circle, at module level or inside a
+    function (a package importing its own submodules in ``__init__`` counts like any module)."""
+    assert import_cycles(module_graph()) == []
+
+
+def test_the_cycle_finder_finds_a_planted_cycle(tmp_path) -> None:
+    for package, body in (("labelgen", {"a.py": "from labelgen import b\n", "b.py": "def f():\n    import labelgen.c\n",
+                                        "c.py": "from labelgen.a import x\n", "d.py": "from typing import TYPE_CHECKING\n"
+                                        "if TYPE_CHECKING:\n    import labelgen.a\n"}), ("teachers", {})):
+        (tmp_path / package).mkdir()
+        (tmp_path / package / "__init__.py").write_text("")
+        for name, text in body.items():
+            (tmp_path / package / name).write_text(text)
+    assert import_cycles(module_graph(tmp_path)) == [["labelgen.a", "labelgen.b", "labelgen.c"]]
+
+
 def test_teachers_never_import_labelgen() -> None:
     upward = [f"{m}:{line} imports {name}" for m, name, line in imports() if m.startswith("teachers") and name.startswith("labelgen")]
     assert upward == []

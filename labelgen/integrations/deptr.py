@@ -32,6 +32,7 @@ import torch
 from torch.utils.data import Dataset
 
 from labelgen.alignment import DEPTR_ALIGNMENT, cosine_alignment_loss
+from labelgen.dataset import ShardIndex
 from labelgen.errors import ConfigError, ShardError
 from labelgen.mot.images import load_rgb
 from labelgen.profiles.deptr_mot import PROFILE
@@ -57,17 +58,13 @@ def phase_input(epoch: int, stop_epoch: int = STOP_EPOCH, base: str = BASE_INPUT
 
 
 @dataclass(frozen=True)
-class _ShardIndex:
-    """What the dataset keeps of one shard: small, picklable, no open file."""
+class _ClipIndex:
+    """What the dataset keeps of one shard: its training-dataset index (:class:`labelgen.dataset.ShardIndex`)
+    and the clip part at one trainer input; small, picklable, no open file."""
 
-    path: Path
-    sequence: str
-    image_size: tuple[int, int]  # (width, height) of the original images
+    shard: ShardIndex
     input_hw: tuple[int, int]  # (height, width) of the trainer input
-    image_paths: tuple[str, ...]  # per frame row
-    frame: np.ndarray  # (F,) int32 gt frame numbers
-    instance_start: np.ndarray  # (F,) int64
-    instance_count: np.ndarray  # (F,) int64
+    image_paths: tuple[str, ...]  # per frame row, resolved to the images' folder
     clip_rows: np.ndarray  # (C, L) int32
     first_image_id: int
 
@@ -172,14 +169,14 @@ class DeptrClipDataset(Dataset):
         self.images = images
         self.features = features
         self.label_map = None if label_map is None else {int(k): int(v) for k, v in label_map.items()}
-        self.shards: list[_ShardIndex] = []
+        self.shards: list[_ClipIndex] = []
         stored: list[set[str]] = []
         first_id = 1
         for path in paths:
             index, names = self._read_index(Path(path), image_root, first_id)
             self.shards.append(index)
             stored.append(names)
-            first_id += len(index.frame)
+            first_id += index.shard.num_frames
         required = ALIGNED_LAYERS
         optional = ("layer_1",) if features == "raw" else ()
         self.layers: tuple[str, ...] = () if features is None else tuple(
@@ -191,7 +188,7 @@ class DeptrClipDataset(Dataset):
         self._open: dict[int, _OpenShard] = {}
         self._pid: int | None = None
 
-    def _read_index(self, path: Path, image_root: ImageRoot, first_id: int) -> tuple[_ShardIndex, set[str]]:
+    def _read_index(self, path: Path, image_root: ImageRoot, first_id: int) -> tuple[_ClipIndex, set[str]]:
         """Check shard ``path`` against the options; its index and the feature names it stores."""
         with open_shard(path) as shard:
             if not shard.has_clips:
@@ -236,17 +233,10 @@ class DeptrClipDataset(Dataset):
                     f"(a folder containing {shard.sequence}/, or a mapping to the sequence folder)"
                 )
             base = seq_dir if seq_dir is not None else Path(source) if source else Path(shard.sequence)
-            index = _ShardIndex(
-                path=shard.path,
-                sequence=shard.sequence,
-                image_size=size,
-                input_hw=trainer.input_hw,
+            index = _ClipIndex(
+                ShardIndex.of(shard), input_hw=trainer.input_hw,
                 image_paths=tuple(str(base / str(name)) for name in frames["image"]),
-                frame=frames["frame"],
-                instance_start=frames["instance_start"],
-                instance_count=frames["instance_count"],
-                clip_rows=shard.clip_rows,
-                first_image_id=first_id,
+                clip_rows=shard.clip_rows, first_image_id=first_id,
             )
             return index, names
 
@@ -266,37 +256,37 @@ class DeptrClipDataset(Dataset):
         rows = [int(r) for r in idx.clip_rows[clip]]
         lo, hi = np.searchsorted(opened.t_clip, [clip, clip + 1])
         sample: dict[str, Any] = {
-            "sequence": idx.sequence,
-            "shard": str(idx.path),
+            "sequence": idx.shard.sequence,
+            "shard": str(idx.shard.path),
             "clip": clip,
             "frame_rows": rows,
             "input_hw": idx.input_hw,
             "targets": [self._target(idx, opened, clip, slot, row, int(lo), int(hi)) for slot, row in enumerate(rows)],
         }
         if self.images:
-            frames = np.stack([load_rgb(Path(idx.image_paths[r]), idx.image_size) for r in rows])
+            frames = np.stack([load_rgb(Path(idx.image_paths[r]), idx.shard.image_size) for r in rows])
             sample["images"] = torch.from_numpy(trainer_frames(frames, idx.input_hw))
         if self.layers:
             kind = FEATURE_GROUPS[self.features]
             sample["features"] = {name: torch.from_numpy(opened.features(kind, name, rows)) for name in self.layers}
         return sample
 
-    def _target(self, idx: _ShardIndex, opened: _OpenShard, clip: int, slot: int, row: int, lo: int, hi: int) -> dict[str, Any]:
+    def _target(self, idx: _ClipIndex, opened: _OpenShard, clip: int, slot: int, row: int, lo: int, hi: int) -> dict[str, Any]:
         """Frame ``row`` at ``slot`` of ``clip``: its D-FINE target dict with this clip's depth targets."""
-        start, count = int(idx.instance_start[row]), int(idx.instance_count[row])
+        start, count = int(idx.shard.instance_start[row]), int(idx.shard.instance_count[row])
         at_slot = lo + np.flatnonzero(opened.t_slot[lo:hi] == slot)
         order = at_slot[np.argsort(opened.t_instance[at_slot], kind="stable")]
         if not np.array_equal(opened.t_instance[order], np.arange(start, start + count)):
             raise ShardError(
-                f"{idx.path}: trainer/{self.trainer_input}/targets of clip {clip} slot {slot} do not cover the "
-                f"{count} boxes of frame {int(idx.frame[row])} (instances {start}..{start + count - 1})"
+                f"{idx.shard.path}: trainer/{self.trainer_input}/targets of clip {clip} slot {slot} do not cover the "
+                f"{count} boxes of frame {int(idx.shard.frame[row])} (instances {start}..{start + count - 1})"
             )
         box = opened.box[start:start + count]
-        cxcywh, _ = trainer_boxes(box, idx.image_size, idx.input_hw)
+        cxcywh, _ = trainer_boxes(box, idx.shard.image_size, idx.input_hw)
         labels = opened.cls[start:start + count]
         if self.label_map is not None:  # covers every class: checked in __init__
             labels = np.asarray([self.label_map[int(c)] for c in labels], np.int64)
-        width, height = idx.image_size
+        width, height = idx.shard.image_size
         return {
             "boxes": torch.from_numpy(cxcywh),
             "labels": torch.from_numpy(labels),
@@ -309,7 +299,7 @@ class DeptrClipDataset(Dataset):
             "depth": torch.from_numpy(opened.t_depth[order][:, None]),
             "depth_valid": torch.from_numpy(opened.mask_area[start:start + count] > 0),
             "track_ids": torch.from_numpy(opened.track_id[start:start + count]),
-            "frame": int(idx.frame[row]),
+            "frame": int(idx.shard.frame[row]),
             "frame_index": row,
         }
 
@@ -321,7 +311,7 @@ class DeptrClipDataset(Dataset):
             self._pid = pid
         opened = self._open.get(s)
         if opened is None:
-            opened = self._open[s] = _OpenShard(self.shards[s].path, self.trainer_input)
+            opened = self._open[s] = _OpenShard(self.shards[s].shard.path, self.trainer_input)
         return opened
 
     def close(self) -> None:

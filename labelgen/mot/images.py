@@ -1,8 +1,12 @@
-"""Image decoding that fails loudly: a truncated or corrupt file is an error naming it."""
+"""Image decoding that fails loudly (a truncated or corrupt file is an error naming it), and a
+bounded cache of decoded frames."""
 
 from __future__ import annotations
 
+from collections import OrderedDict
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
+from typing import Callable, Hashable, Iterable
 
 import cv2
 import numpy as np
@@ -105,3 +109,52 @@ def image_file_size(path: Path) -> tuple[int, int]:
     """(width, height) of an image, decoding it."""
     image = load_rgb(path)
     return image.shape[1], image.shape[0]
+
+
+class FrameCache:
+    """Decoded frames by key (a frame's index, an image's path), least recently used dropped first;
+    ``capacity`` bounds memory. ``load(key)`` decodes one (it may return None: an image that
+    cannot be read, remembered as such).
+
+    With ``workers`` > 0, :meth:`prefetch` decodes frames in background threads (OpenCV releases
+    the GIL while decoding), so the next window's images are ready when the teacher is done
+    with the current one.
+    """
+
+    def __init__(self, load: Callable[[Hashable], np.ndarray | None], capacity: int, workers: int = 0) -> None:
+        self._load = load
+        self.capacity = max(1, capacity)
+        self._items: OrderedDict[Hashable, np.ndarray | Future | None] = OrderedDict()
+        self._pool = ThreadPoolExecutor(workers, thread_name_prefix="decode") if workers > 0 else None
+        self.decoded = 0  # how many times an image was actually decoded
+
+    def _insert(self, index: Hashable, item: np.ndarray | Future | None) -> None:
+        self._items[index] = item
+        while len(self._items) > self.capacity:
+            self._items.popitem(last=False)
+
+    def prefetch(self, indices: Iterable[Hashable]) -> None:
+        """Start decoding the frames among ``indices`` that are not cached (no-op without workers)."""
+        if self._pool is None:
+            return
+        for index in indices:
+            if index not in self._items:
+                self.decoded += 1
+                self._insert(index, self._pool.submit(self._load, index))
+
+    def get(self, index: Hashable) -> np.ndarray | None:
+        if index not in self._items:
+            self.decoded += 1
+            image = self._load(index)
+            self._insert(index, image)
+            return image
+        self._items.move_to_end(index)
+        item = self._items[index]
+        if isinstance(item, Future):
+            item = item.result()  # re-raises a decoding error here, in the caller
+            self._items[index] = item
+        return item
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)

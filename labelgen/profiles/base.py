@@ -27,7 +27,8 @@ from labelgen.fingerprint import ATTRIBUTE as FINGERPRINT_ATTRIBUTE
 from labelgen.mot import Sequence
 from labelgen.profiles.registry import profile_class
 from labelgen.shard.frames import FrameSink
-from labelgen.shard.writer import ShardWriter, Storage
+from labelgen.shard.storage import Storage
+from labelgen.shard.writer import ShardWriter
 from teachers.base import DepthTeacher, Segmenter
 
 #: Where a field's declaration lives in its metadata.

@@ -43,7 +43,7 @@ from labelgen.profiles.deptr_trainer import (
     DEFAULT_INPUTS, FrameMasks, TrainerInput, check_input_name, resolve_input, trainer_boxes, trainer_frames,
 )
 from labelgen.shard.frames import FrameSink
-from labelgen.windows import FrameCache
+from labelgen.mot.images import FrameCache
 from teachers.base import DepthTeacher, SegmentRequest, Segmenter, TrainerClip
 
 PROFILE = "deptr-mot"

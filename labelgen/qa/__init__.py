@@ -116,7 +116,7 @@ def run_qa(
 
     figures: dict[str, dict[str, bytes | None]] = {}
     thumbs: dict[tuple, tuple[bytes | None, str]] = {}
-    cache = figs.ImageCache()
+    cache = figs.image_cache()
     for ds in ordered:
         figures[ds.name] = {"temporal": figs.temporal(ds), "seams": figs.seams(ds), "geometry": figs.geometry(ds),
                             "masks": figs.masks(ds)}

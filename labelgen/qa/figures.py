@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import io
-from collections import OrderedDict
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from labelgen.mot.images import FrameCache
 from labelgen.qa.aggregate import DatasetQA
 from labelgen.qa.stats import BINS
 from labelgen.shard.reader import find_sequence_dir
@@ -200,25 +200,12 @@ def masks(ds: DatasetQA) -> bytes | None:
 # -- thumbnails ------------------------------------------------------------------------------
 
 
-class ImageCache:
-    """A few decoded frames (BGR), by path; ``None`` for images that cannot be read."""
-
-    def __init__(self, capacity: int = 16) -> None:
-        self.capacity = capacity
-        self._items: OrderedDict[Path, np.ndarray | None] = OrderedDict()
-
-    def get(self, path: Path) -> np.ndarray | None:
-        if path in self._items:
-            self._items.move_to_end(path)
-            return self._items[path]
-        image = cv2.imread(str(path), cv2.IMREAD_COLOR) if path.is_file() else None
-        self._items[path] = image
-        if len(self._items) > self.capacity:
-            self._items.popitem(last=False)
-        return image
+def image_cache(capacity: int = 16) -> FrameCache:
+    """A few decoded frames (BGR) by path for the thumbnails; None for an image that cannot be read."""
+    return FrameCache(lambda path: cv2.imread(str(path), cv2.IMREAD_COLOR) if Path(path).is_file() else None, capacity)
 
 
-def thumbnail(record: dict, cache: ImageCache, image_root, height: int = 120) -> tuple[bytes | None, str]:
+def thumbnail(record: dict, cache: FrameCache, image_root, height: int = 120) -> tuple[bytes | None, str]:
     """PNG of the frame around ``record``'s box (box outline, label written below), or None and why."""
     source = record.get("source") or None
     seq_dir = find_sequence_dir(record["sequence"], source, image_root)

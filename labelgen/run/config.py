@@ -22,7 +22,7 @@ from labelgen.mot import BoxFilter
 from labelgen.profiles import profile_class, profile_names
 from labelgen.profiles.base import Profile, get_profile
 from labelgen.profiles.default import DefaultProfile
-from labelgen.shard.writer import Storage
+from labelgen.shard.storage import Storage
 from schemas import CURRENT_VERSION
 from teachers import registry
 

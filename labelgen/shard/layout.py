@@ -21,6 +21,7 @@ import h5py
 import numpy as np
 
 from labelgen.errors import ConfigError
+from labelgen.shard.encoding import FEATURE_ENCODING_DTYPES, feature_scale_path
 from labelgen.profiles.registry import profile_names, profile_schema
 from schemas import GENERIC_PROFILE, load_schema
 
@@ -324,10 +325,6 @@ def profile_parts(schema: dict) -> dict[str, tuple[str, ...]]:
             for kind in ("attributes", "groups")}
 
 
-# Feature encodings (schemas/shard_v2.md, "Feature encodings"): the HDF5 dtype of each.
-FEATURE_ENCODING_DTYPES = {"float16": "float16", "float32": "float32", "bfloat16": "uint16", "int8": "int8"}
-
-
 def feature_groups(f: h5py.File, suffix: str = "") -> list[str]:
     """The groups present among ``features`` and ``trainer/<input>/features|aligned`` with
     ``suffix`` appended: "" the feature maps, "_scale" their int8 scales."""
@@ -339,12 +336,6 @@ def feature_groups(f: h5py.File, suffix: str = "") -> list[str]:
                 found += [f"trainer/{name}/{kind}{suffix}" for kind in ("features", "aligned")
                           if isinstance(sub.get(f"{kind}{suffix}"), h5py.Group)]
     return found
-
-
-def feature_scale_path(dataset: str) -> str:
-    """``<group>_scale/<name>``: where the int8 scales of feature dataset ``<group>/<name>`` live."""
-    group, _, name = dataset.strip("/").rpartition("/")
-    return f"{group}_scale/{name}"
 
 
 def _structure_feature_encodings(f: h5py.File, errors: list[str]) -> None:

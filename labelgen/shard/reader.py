@@ -21,6 +21,7 @@ import numpy as np
 
 from labelgen.errors import ShardError
 from labelgen.shard.hdf5 import open_hdf5
+from labelgen.shard.encoding import bfloat16_to_float32
 from labelgen.shard.layout import structure_errors
 from schemas import GENERIC_PROFILE
 from teachers.base import DepthKind
@@ -54,11 +55,6 @@ def read_dataset(h5: h5py.Group, name: str, selection: Any = ()) -> np.ndarray:
         raise ShardError(f"{_where(h5)}: cannot read {full}: {exc}") from None
     except UnicodeDecodeError as exc:
         raise ShardError(f"{_where(h5)}: cannot read {full}: {exc}") from None
-
-
-def bfloat16_to_float32(bits: np.ndarray) -> np.ndarray:
-    """uint16 bfloat16 bit patterns -> float32 (exact: bfloat16 is float32's upper half)."""
-    return (np.asarray(bits, np.uint16).astype(np.uint32) << np.uint32(16)).view(np.float32)
 
 
 def _encoding(ds: h5py.Dataset) -> str:

@@ -22,7 +22,7 @@ import logging
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, ContextManager, Iterator
+from typing import Any, Iterator
 
 import h5py
 import numpy as np
@@ -31,57 +31,16 @@ from labelgen.atomic import (
     StorageError, fsync_dir, fsync_file, partial_path, signals_deferred, storage_errno, storage_message, track_partial,
     untrack_partial,
 )
-from labelgen.errors import ConfigError, ShardError
+from labelgen.errors import ShardError
 from labelgen.labels import HIST_BINS, QUANTILES, InstanceLabels, histograms
 from labelgen.mot.boxes import Boxes
-from labelgen.shard.layout import FEATURE_ENCODING_DTYPES, feature_scale_path
+from labelgen.shard.encoding import FEATURE_DTYPES
+from labelgen.shard.storage import CHECKSUM, compression_kwargs, feature_dataset, put, strings, write_feature
+from labelgen.shard.trainer import TrainerInputWriter, cat
 from schemas import CURRENT_VERSION, GENERIC_PROFILE
 from teachers.base import DepthKind
 
 log = logging.getLogger("labelgen")
-
-# The HDF5 compressions a shard's depth and feature maps may use (both ship with h5py: no plugin
-# needed), with their h5py dataset options. The one list of names: RunConfig and the CLI's
-# --depth-compression / --feature-compression choices use COMPRESSIONS.
-_COMPRESSION_KWARGS: dict[str, dict[str, Any]] = {
-    "none": {},
-    "gzip": {"compression": "gzip", "compression_opts": 1, "shuffle": True},
-    "lzf": {"compression": "lzf", "shuffle": True},
-}
-COMPRESSIONS = tuple(_COMPRESSION_KWARGS)
-# How feature maps are stored (schemas/shard_v2.md, "Feature encodings"): float32 keeps teacher maps
-# exact (parity checks); float16 (the default) halves them; bfloat16 (float32's upper 16 bits,
-# rounded to nearest even, in a uint16 dataset) keeps float32's range; int8 quarters them, with a
-# float32 scale per (frame, channel) in ``<group>_scale/<name>`` beside the data.
-FEATURE_DTYPES = tuple(FEATURE_ENCODING_DTYPES)
-#: The HDF5 dtype each feature encoding is stored as (the validator's table).
-FEATURE_STORAGE = {name: np.dtype(stored) for name, stored in FEATURE_ENCODING_DTYPES.items()}
-INT8_MAX = 127  # symmetric int8: values -127..127 (-128 unused), value = q * scale
-
-
-@dataclass(frozen=True)
-class Storage:
-    """How a shard stores its maps: HDF5 compression of depth maps and of feature maps (one of
-    :data:`COMPRESSIONS`), and the feature encoding (one of :data:`FEATURE_DTYPES`)."""
-
-    depth_compression: str = "gzip"
-    feature_compression: str = "none"
-    feature_dtype: str = "float16"
-
-    def __post_init__(self) -> None:
-        for value in (self.depth_compression, self.feature_compression):
-            if value not in COMPRESSIONS:
-                raise ConfigError(f"unknown compression {value!r}; choose from {', '.join(COMPRESSIONS)}")
-        if self.feature_dtype not in FEATURE_DTYPES:
-            raise ConfigError(f"unknown feature dtype {self.feature_dtype!r}; choose from {', '.join(FEATURE_DTYPES)}")
-
-
-def compression_kwargs(name: str) -> dict[str, Any]:
-    """h5py dataset options for a compression name (one of :data:`COMPRESSIONS`)."""
-    if name in _COMPRESSION_KWARGS:
-        return dict(_COMPRESSION_KWARGS[name])
-    raise ValueError(f"unknown compression {name!r}; choose from {', '.join(COMPRESSIONS)}")
-
 
 @dataclass
 class _Columns:
@@ -95,196 +54,6 @@ class _Columns:
     mask_pixels: list[np.ndarray] = field(default_factory=list)
     quantiles: list[np.ndarray] = field(default_factory=list)
     flags: list[np.ndarray] = field(default_factory=list)
-
-
-def _cat(parts: list[np.ndarray], dtype: Any, tail: tuple[int, ...] = ()) -> np.ndarray:
-    return np.concatenate(parts).astype(dtype) if parts else np.zeros((0, *tail), dtype)
-
-
-#: Options of every dataset the writer creates: HDF5's checksum of each chunk, checked on read.
-CHECKSUM = {"fletcher32": True}
-
-
-def _put(parent: h5py.Group | h5py.File, name: str, data: np.ndarray, dtype: Any = None) -> None:
-    """A dataset written at once, chunked (HDF5 filters need chunks) and checksummed."""
-    parent.create_dataset(name, data=data, dtype=dtype, chunks=True, **CHECKSUM)
-
-
-def _strings(values: list[str]) -> tuple[np.ndarray, Any]:
-    """Fixed-length UTF-8 strings: HDF5 filters (the checksum) refuse variable-length ones."""
-    encoded = [v.encode("utf-8") for v in values]
-    dtype = h5py.string_dtype("utf-8", max([len(b) for b in encoded] + [1]))
-    return np.asarray(encoded, dtype=dtype), dtype
-
-
-@contextlib.contextmanager
-def _no_guard() -> Iterator[None]:
-    yield
-
-
-def bfloat16_bits(data: np.ndarray) -> np.ndarray:
-    """float32 values -> uint16 bfloat16 bit patterns: the upper 16 bits of each float32, rounded
-    to nearest even (not truncated); NaN stays NaN (quiet, sign kept), values beyond bfloat16's
-    largest finite number round to +-inf as IEEE rounding does."""
-    bits = np.ascontiguousarray(data, dtype=np.float32).view(np.uint32)
-    rounded = (bits + (np.uint32(0x7FFF) + ((bits >> np.uint32(16)) & np.uint32(1)))) >> np.uint32(16)
-    out = rounded.astype(np.uint16)
-    nan = np.isnan(data)
-    if nan.any():
-        out[nan] = ((bits[nan] >> np.uint32(16)) | np.uint32(0x0040)).astype(np.uint16)
-    return out
-
-
-def int8_quantise(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A (C, h, w) map -> int8 (C, h, w) and float32 scales (C,): symmetric per channel,
-    ``scale = max|x| / 127`` over the channel (1 for an all-zero channel, stored as zeros),
-    ``q = round(x / scale)`` (to nearest even), so ``|x - q * scale| <= scale / 2``.
-    Non-finite values have no int8 code: a ValueError."""
-    x = np.asarray(data, dtype=np.float32)
-    if x.ndim < 1:
-        raise ValueError(f"an int8 feature map needs a channel axis first, got shape {x.shape}")
-    if not np.all(np.isfinite(x)):
-        raise ValueError(f"{int(np.count_nonzero(~np.isfinite(x)))} non-finite values: int8 cannot store them "
-                         "(use --feature-dtype float16, bfloat16 or float32)")
-    peak = np.abs(x).reshape(x.shape[0], -1).max(axis=1) if x.size else np.zeros(x.shape[0], np.float32)
-    scale = np.where(peak > 0, peak / np.float32(INT8_MAX), np.float32(1)).astype(np.float32)
-    q = np.clip(np.rint(x / scale.reshape(-1, *([1] * (x.ndim - 1)))), -INT8_MAX, INT8_MAX).astype(np.int8)
-    return q, scale
-
-
-def encode_feature(data: np.ndarray, encoding: str) -> tuple[np.ndarray, np.ndarray | None]:
-    """A (C, h, w) map as stored under ``encoding`` (one of FEATURE_DTYPES): the data, and the
-    (C,) float32 scales for int8 (None otherwise). :func:`labelgen.shard.reader.decode_feature`
-    is the inverse."""
-    if encoding == "bfloat16":
-        return bfloat16_bits(data), None
-    if encoding == "int8":
-        return int8_quantise(data)
-    if encoding in FEATURE_STORAGE:
-        return np.asarray(data).astype(FEATURE_STORAGE[encoding], copy=False), None  # no copy when already stored type
-    raise ValueError(f"unknown feature dtype {encoding!r}; choose from {', '.join(FEATURE_DTYPES)}")
-
-
-def _feature_dataset(parent: h5py.Group | h5py.File, key: str, num_frames: int, shape: tuple[int, ...],
-                     compression: dict[str, Any], encoding: str) -> h5py.Dataset:
-    """Feature dataset ``key`` (num_frames, *shape) of ``encoding``, one frame per chunk, with its
-    ``encoding`` attribute; for int8 also its (num_frames, C) float32 scale dataset (one frame
-    per chunk, named by the data's ``scale`` attribute, an absolute path)."""
-    ds = parent.create_dataset(key, (num_frames, *shape), FEATURE_STORAGE[encoding], chunks=(1, *shape),
-                               **compression, **CHECKSUM)
-    ds.attrs["encoding"] = encoding
-    if encoding == "int8":
-        # <group>_scale/<name> beside the data's group: features/layer_2 -> features_scale/layer_2,
-        # trainer/native/aligned/layer_2 -> trainer/native/aligned_scale/layer_2
-        scale = parent.create_dataset(feature_scale_path(key), (num_frames, shape[0]), np.float32, chunks=(1, shape[0]),
-                                      **CHECKSUM)
-        ds.attrs["scale"] = scale.name
-    return ds
-
-
-def _write_feature(ds: h5py.Dataset, row: int, data: np.ndarray, encoding: str, where: str) -> None:
-    """Frame ``row`` of feature dataset ``ds`` (and of its scales for int8)."""
-    try:
-        stored, scale = encode_feature(data, encoding)
-    except ValueError as exc:
-        raise ValueError(f"{where} of frame row {row}: {exc}") from None
-    ds[row] = stored
-    if scale is not None:
-        ds.file[ds.attrs["scale"]][row] = scale
-
-
-class TrainerInputWriter:
-    """The ``trainer/<input>`` group of a deptr-mot shard (see schemas/shard_v2.md): per-clip
-    targets, per-frame mask areas, and per-frame raw or loss-ready features at one trainer input."""
-
-    def __init__(self, file: h5py.File, name: str, hw: tuple[int, int], num_frames: int, num_clips: int,
-                 clip_length: int, depth_compression: dict[str, Any], feature_compression: dict[str, Any],
-                 feature_dtype: str = "float16", *, guard: Callable[[], ContextManager[None]] = _no_guard) -> None:
-        self.name = name
-        self._guard = guard  # the owning ShardWriter's: storage failures abort the whole shard
-        with self._guard():
-            self._group = file.create_group(f"trainer/{name}")
-            self._group.attrs["input_hw"] = np.asarray(hw, np.int64)
-        self._num_frames, self._num_clips, self._clip_length = num_frames, num_clips, clip_length
-        self._depth_compression, self._feature_compression = depth_compression, feature_compression
-        if feature_dtype not in FEATURE_DTYPES:
-            raise ValueError(f"unknown feature dtype {feature_dtype!r}; choose from {', '.join(FEATURE_DTYPES)}")
-        self._feature_dtype = feature_dtype
-        self._clip: list[np.ndarray] = []
-        self._slot: list[np.ndarray] = []
-        self._instance: list[np.ndarray] = []
-        self._target: list[np.ndarray] = []
-        self._mask_area: list[np.ndarray] = []
-        self._datasets: dict[str, h5py.Dataset] = {}
-
-    def add_targets(self, clip: int, slot: int, first_instance: int, targets: np.ndarray) -> None:
-        """Targets (n,) float32 of the n boxes of the frame at ``slot`` of ``clip``, whose instance
-        rows start at ``first_instance``. Call in (clip, slot) order."""
-        n = targets.shape[0]
-        self._clip.append(np.full(n, clip, np.int32))
-        self._slot.append(np.full(n, slot, np.int32))
-        self._instance.append(np.arange(first_instance, first_instance + n, dtype=np.int64))
-        self._target.append(targets.astype(np.float32))
-
-    def add_mask_area(self, row: int, area: np.ndarray) -> None:
-        """Mask pixels (n,) of frame ``row``'s boxes at this input; call in row order."""
-        if row != len(self._mask_area):
-            raise ValueError(f"trainer input {self.name}: mask areas of row {row} after {len(self._mask_area)} rows")
-        self._mask_area.append(area.astype(np.int32))
-
-    def _dataset(self, key: str, shape: tuple[int, ...], chunk: tuple[int, ...], compression: dict[str, Any],
-                 dtype: np.dtype) -> h5py.Dataset:
-        ds = self._datasets.get(key)
-        if ds is None:
-            ds = self._datasets[key] = self._group.create_dataset(
-                key, shape, dtype, chunks=chunk, **compression, **CHECKSUM
-            )
-        return ds
-
-    def _feature(self, key: str, shape: tuple[int, ...]) -> h5py.Dataset:
-        ds = self._datasets.get(key)
-        if ds is None:
-            ds = self._datasets[key] = _feature_dataset(
-                self._group, key, self._num_frames, shape, self._feature_compression, self._feature_dtype
-            )
-        return ds
-
-    def add_feature(self, row: int, name: str, data: np.ndarray, stride: float) -> None:
-        """Raw teacher map (C, h, w) of frame ``row``, stored in the writer's feature dtype."""
-        with self._guard():
-            ds = self._feature(f"features/{name}", data.shape)
-            ds.attrs["stride"] = float(stride)
-            _write_feature(ds, row, data, self._feature_dtype, f"trainer/{self.name}/features/{name}")
-
-    def add_aligned(self, row: int, name: str, data: np.ndarray, detector_stride: int, source_channels: int) -> None:
-        """Loss-ready map (c, h, w) of frame ``row``: resampled to the detector map at ``detector_stride``."""
-        with self._guard():
-            ds = self._feature(f"aligned/{name}", data.shape)
-            ds.attrs["detector_stride"] = int(detector_stride)
-            ds.attrs["source_channels"] = int(source_channels)
-            _write_feature(ds, row, data, self._feature_dtype, f"trainer/{self.name}/aligned/{name}")
-
-    def add_clip_depth(self, clip: int, slot: int, depth: np.ndarray) -> None:
-        """The depth ``y`` (H, W) of ``slot`` of ``clip`` at this input (``--save-depth``)."""
-        shape = (self._num_clips, self._clip_length, *depth.shape)
-        with self._guard():
-            ds = self._dataset("depth", shape, (1, 1, *depth.shape), self._depth_compression, np.dtype(np.float16))
-            ds[clip, slot] = depth.astype(np.float16)
-
-    def finish(self) -> None:
-        with self._guard():
-            targets = self._group.create_group("targets")
-            _put(targets, "clip", _cat(self._clip, np.int32))
-            _put(targets, "slot", _cat(self._slot, np.int32))
-            _put(targets, "instance", _cat(self._instance, np.int64))
-            _put(targets, "depth", _cat(self._target, np.float32))
-            _put(self._group, "mask_area", _cat(self._mask_area, np.int32))
-            del targets
-
-    def _release(self) -> None:
-        """Drop every h5py object (before the file is closed after a failure)."""
-        self._datasets = {}
-        self._group = None
 
 
 class ShardWriter:
@@ -442,7 +211,7 @@ class ShardWriter:
         """The deptr-mot clip table: (C, L) int32 frame rows of every clip (clip number = row)."""
         self._clip_rows = np.asarray(rows, np.int32)
         with self._guard():
-            _put(self._file, "clips/rows", self._clip_rows)
+            put(self._file, "clips/rows", self._clip_rows)
 
     def trainer_input(self, name: str, hw: tuple[int, int]) -> TrainerInputWriter:
         """A writer for the ``trainer/<name>`` group (after :meth:`set_clips`)."""
@@ -497,13 +266,13 @@ class ShardWriter:
             for name, (data, stride) in (features or {}).items():
                 ds = self._feature_ds.get(name)
                 if ds is None:
-                    ds = _feature_dataset(
+                    ds = feature_dataset(
                         self._file, f"features/{name}", self.num_frames, data.shape, self._feature_compression,
                         self._feature_dtype,
                     )
                     ds.attrs["stride"] = float(stride)
                     self._feature_ds[name] = ds
-                _write_feature(ds, index, data, self._feature_dtype, f"features/{name}")
+                write_feature(ds, index, data, self._feature_dtype, f"features/{name}")
 
     def finish(
         self,
@@ -515,27 +284,27 @@ class ShardWriter:
         if len(self._frame_numbers) != self.num_frames:
             raise ValueError(f"shard expects {self.num_frames} frames, got {len(self._frame_numbers)}")
         c = self._cols
-        quantiles = _cat(c.quantiles, np.float32, (QUANTILES,))
+        quantiles = cat(c.quantiles, np.float32, (QUANTILES,))
         low, high = norm
         with self._guard():
             for name, data in (
-                ("frame", _cat(c.frame, np.int32)),
-                ("track_id", _cat(c.track_id, np.int32)),
-                ("box", _cat(c.box, np.float32, (4,))),
-                ("class", _cat(c.cls, np.int32)),
-                ("visibility", _cat(c.visibility, np.float32)),
-                ("depth", _cat(c.depth, np.float32)),
-                ("depth_median", _cat(c.depth_median, np.float32)),
-                ("mask_pixels", _cat(c.mask_pixels, np.int32)),
+                ("frame", cat(c.frame, np.int32)),
+                ("track_id", cat(c.track_id, np.int32)),
+                ("box", cat(c.box, np.float32, (4,))),
+                ("class", cat(c.cls, np.int32)),
+                ("visibility", cat(c.visibility, np.float32)),
+                ("depth", cat(c.depth, np.float32)),
+                ("depth_median", cat(c.depth_median, np.float32)),
+                ("mask_pixels", cat(c.mask_pixels, np.int32)),
                 ("depth_hist", histograms(quantiles, low, high, kind).reshape(-1, HIST_BINS)),
-                ("flags", _cat(c.flags, np.uint8)),
+                ("flags", cat(c.flags, np.uint8)),
             ):
-                _put(self._file, f"instances/{name}", data)
+                put(self._file, f"instances/{name}", data)
             counts = np.asarray(self._counts, np.int64)
-            _put(self._file, "frames/frame", np.asarray(self._frame_numbers, np.int32))
-            _put(self._file, "frames/image", *_strings(self._images))
-            _put(self._file, "frames/instance_start", np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64))
-            _put(self._file, "frames/instance_count", counts)
+            put(self._file, "frames/frame", np.asarray(self._frame_numbers, np.int32))
+            put(self._file, "frames/image", *strings(self._images))
+            put(self._file, "frames/instance_start", np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64))
+            put(self._file, "frames/instance_count", counts)
             for trainer in self._trainer:
                 trainer.finish()
             root = self._file.attrs

@@ -41,7 +41,7 @@ from labelgen.cli import main
 from labelgen.dataset import ShardWindowDataset
 from labelgen.errors import ShardError
 from labelgen.export import export_coco
-from labelgen.pipeline import RunConfig, run_dataset, DeptrMotProfile
+from labelgen.pipeline import DeptrMotProfile, RunConfig, run_dataset
 from labelgen.shard.reader import open_shard
 from labelgen.shard.validate import validate_shard
 

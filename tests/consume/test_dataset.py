@@ -188,7 +188,7 @@ def test_bad_input_is_a_clear_error(shard_set, tmp_path):
 
 
 def test_real_mot17_shard_through_the_loader(mot17_mini, tmp_path):
-    from labelgen.pipeline import RunConfig, run_dataset, DefaultProfile
+    from labelgen.pipeline import DefaultProfile, RunConfig, run_dataset
 
     config = RunConfig(depth="groundplane", segmenter="ellipse", save_depth=True, profile=DefaultProfile(window=2, stride=1))
     result = run_dataset(mot17_mini, tmp_path, config, progress=False).results[0]

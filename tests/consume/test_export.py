@@ -110,7 +110,7 @@ def test_export_round_trips(shard_set, tmp_path):
 
 
 def test_real_mot17_file_names(mot17_mini, tmp_path):
-    from labelgen.pipeline import RunConfig, run_dataset, DefaultProfile
+    from labelgen.pipeline import DefaultProfile, RunConfig, run_dataset
 
     config = RunConfig(depth="groundplane", segmenter="ellipse", profile=DefaultProfile(window=2, stride=1))
     path = run_dataset(mot17_mini, tmp_path, config, progress=False).results[0].path

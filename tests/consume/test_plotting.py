@@ -88,7 +88,7 @@ def test_preview_unknown_frame(shard_set, tmp_path):
 
 
 def test_preview_of_a_real_mot17_frame(mot17_mini, tmp_path):
-    from labelgen.pipeline import RunConfig, run_dataset, DefaultProfile
+    from labelgen.pipeline import DefaultProfile, RunConfig, run_dataset
 
     config = RunConfig(depth="groundplane", segmenter="ellipse", save_depth=True, profile=DefaultProfile(window=2, stride=1))
     shard = run_dataset(mot17_mini, tmp_path / "shards", config, progress=False).results[0].path

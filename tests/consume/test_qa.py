@@ -19,7 +19,7 @@ from click.testing import CliRunner
 from labelgen.cli import main
 from labelgen.health import DEFAULT_GATES, MIN_TRACK_LABELS
 from labelgen.labels import FLAG_CLIPPED, FLAG_EMPTY_MASK, FLAG_SEGMENTER_FALLBACK
-from labelgen.pipeline import RunConfig, run_dataset, DeptrMotProfile
+from labelgen.pipeline import DeptrMotProfile, RunConfig, run_dataset
 from labelgen.qa.metrics import METRICS
 from labelgen.qa.stats import Reservoir, TopK, spearman
 from labelgen.synthetic import make_demo_sequence, truth_labels

@@ -19,7 +19,7 @@ from vda_recipe import within_tolerance
 from labelgen.alignment import loss_ready, loss_ready_for_input
 from labelgen.errors import ConfigError, ShardError
 from labelgen.integrations.deptr import DeptrClipDataset, alignment_loss_from_ready, collate, phase_input
-from labelgen.pipeline import RunConfig, run_dataset, DeptrMotProfile
+from labelgen.pipeline import DeptrMotProfile, RunConfig, run_dataset
 
 BOUND = 1e-4
 CLIPS = (1, 2)

@@ -32,7 +32,7 @@ def label_samples(folder: Path) -> dict[str, Path]:
     the exact masks, loss-ready and raw features at the native input)."""
     import torch
 
-    from labelgen.pipeline import RunConfig, run_dataset, DefaultProfile, DeptrMotProfile
+    from labelgen.pipeline import DefaultProfile, DeptrMotProfile, RunConfig, run_dataset
     from labelgen.synthetic import make_demo_sequence
 
     threads = torch.get_num_threads()

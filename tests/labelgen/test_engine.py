@@ -19,7 +19,7 @@ from labelgen.shard.frames import FrameSink
 from labelgen.errors import DataError
 from labelgen.labels import crops_are_cheaper, resize_depth_regions, resize_depth_to_image
 from labelgen.mot import Sequence
-from labelgen.pipeline import RunConfig, label_sequence, DefaultProfile
+from labelgen.pipeline import DefaultProfile, RunConfig, label_sequence
 from labelgen.shard.writer import ShardWriter
 from labelgen.windows import Stitcher, plan_label_windows
 from teachers import registry

@@ -26,7 +26,7 @@ from labelgen.errors import ConfigError
 from labelgen.run.config import RayOptions, RunOptions
 from labelgen.run.executor import get_executor
 from labelgen.run.split import assign_shards, hash_shard, parse_shard, shard_key
-from labelgen.pipeline import RunConfig, run_dataset, DefaultProfile
+from labelgen.pipeline import DefaultProfile, RunConfig, run_dataset
 from labelgen.synthetic import make_demo_sequence
 
 RAY_TIMEOUT_S = 240  # the whole Ray module: cluster start, both runs, shutdown

@@ -26,7 +26,7 @@ from labelgen import fingerprint as fp
 from labelgen.cli import main
 from labelgen.errors import ConfigError
 from labelgen.lock import ShardLock, lock_path
-from labelgen.pipeline import RunConfig, run_dataset, DefaultProfile
+from labelgen.pipeline import DefaultProfile, RunConfig, run_dataset
 from labelgen.shard.validate import validate_shard
 from labelgen.synthetic import make_demo_sequence
 from teachers import registry

@@ -10,7 +10,7 @@ import pytest
 from labelgen import open_shard
 from labelgen.errors import ConfigError, DataError
 from labelgen.mot import Sequence
-from labelgen.pipeline import RunConfig, label_sequence, run_dataset, DefaultProfile
+from labelgen.pipeline import DefaultProfile, RunConfig, label_sequence, run_dataset
 from labelgen.shard.validate import validate_shard
 from labelgen.synthetic import truth_labels
 from teachers import registry

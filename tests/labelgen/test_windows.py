@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from labelgen.errors import ConfigError
-from labelgen.windows import FrameCache, Stitcher, fit_overlap_scale_shift, plan_label_windows
+from labelgen.mot.images import FrameCache
+from labelgen.windows import Stitcher, fit_overlap_scale_shift, plan_label_windows
 from teachers.base import DepthKind, DepthPrediction
 
 

@@ -14,7 +14,7 @@ from labelgen import open_shard
 from labelgen.cli import main
 from labelgen.clips import last_clip_of_row, plan_training_clips
 from labelgen.errors import ConfigError
-from labelgen.pipeline import RunConfig, run_dataset, DeptrMotProfile
+from labelgen.pipeline import DeptrMotProfile, RunConfig, run_dataset
 from labelgen.profiles.deptr_mot import resolve_input, trainer_boxes
 from labelgen.shard.validate import validate_shard
 from teachers.base import SegmentRequest

@@ -26,9 +26,11 @@ from labelgen.errors import ShardError
 from labelgen.integrations.deptr import DeptrClipDataset
 from labelgen.labels import QUANTILES, InstanceLabels
 from labelgen.mot.boxes import Boxes
-from labelgen.shard.reader import bfloat16_to_float32, decode_feature, open_shard
+from labelgen.shard.encoding import bfloat16_to_float32
+from labelgen.shard.reader import decode_feature, open_shard
 from labelgen.shard.validate import deep_errors, validate_shard
-from labelgen.shard.writer import FEATURE_DTYPES, ShardWriter, bfloat16_bits, int8_quantise
+from labelgen.shard.encoding import FEATURE_DTYPES, bfloat16_bits, int8_quantise
+from labelgen.shard.writer import ShardWriter
 from teachers.base import DepthKind
 
 LAYERS = deptr_fixture.FEATURES  # layer_2, layer_3, layer_4

@@ -8,7 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 from labelgen.cli import main
-from labelgen.pipeline import RunConfig, run_dataset, DefaultProfile
+from labelgen.pipeline import DefaultProfile, RunConfig, run_dataset
 from labelgen.shard.validate import validate_shard
 
 

@@ -5,7 +5,8 @@ import pytest
 
 from labelgen.labels import QUANTILES, InstanceLabels
 from labelgen.mot.boxes import Boxes
-from labelgen.shard.writer import ShardWriter, compression_kwargs
+from labelgen.shard.storage import compression_kwargs
+from labelgen.shard.writer import ShardWriter
 from teachers.base import DepthKind
 
 
