@@ -1,12 +1,14 @@
-"""Opening an existing HDF5 file, the one way: errors name the file."""
+"""Opening an existing HDF5 file and reading its datasets, the one way: errors name the file."""
 
 from __future__ import annotations
 
 import os
 import re
 from pathlib import Path
+from typing import Any
 
 import h5py
+import numpy as np
 
 from labelgen.errors import ShardError
 
@@ -42,3 +44,34 @@ def open_hdf5(path: str | Path, mode: str = "r") -> h5py.File:
         return h5py.File(path, mode)
     except OSError as exc:  # FileNotFoundError, IsADirectoryError, not HDF5, truncated
         raise ShardError(f"{path}: cannot open as HDF5: {_why(Path(os.fspath(path)), exc)}") from None
+
+
+# h5py's errors for an object or chunk it cannot read (see labelgen.shard.layout.READ_ERRORS)
+H5_READ_ERRORS = (OSError, RuntimeError)
+
+
+def file_name_of(h5: h5py.Group) -> str:
+    try:
+        return h5.file.filename
+    except (ValueError, RuntimeError):  # a closed file
+        return "<closed shard>"
+
+
+def read_dataset(h5: h5py.Group, name: str, selection: Any = ()) -> np.ndarray:
+    """``h5[name][selection]`` (strings decoded), any HDF5 failure a ShardError naming the file
+    and the dataset: a checksum mismatch, a corrupt gzip chunk, a truncated file."""
+    full = f"{h5.name.rstrip('/')}/{name}".lstrip("/")
+    try:
+        ds = h5[name]
+    except KeyError:
+        raise ShardError(f"{file_name_of(h5)}: no dataset {full}") from None
+    except H5_READ_ERRORS as exc:
+        raise ShardError(f"{file_name_of(h5)}: cannot open dataset {full}: {exc}") from None
+    if not isinstance(ds, h5py.Dataset):
+        raise ShardError(f"{file_name_of(h5)}: {full} is a group, not a dataset")
+    try:
+        return ds.asstr()[selection] if h5py.check_string_dtype(ds.dtype) else ds[selection]
+    except H5_READ_ERRORS as exc:
+        raise ShardError(f"{file_name_of(h5)}: cannot read {full}: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ShardError(f"{file_name_of(h5)}: cannot read {full}: {exc}") from None

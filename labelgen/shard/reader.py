@@ -21,97 +21,12 @@ import numpy as np
 
 from labelgen.errors import ShardError
 from labelgen.shard.hdf5 import open_hdf5
-from labelgen.shard.encoding import bfloat16_to_float32
+from labelgen.shard.encoding import decode_feature  # noqa: F401 - readers take it from here too
+from labelgen.shard.hdf5 import H5_READ_ERRORS, read_dataset
 from labelgen.shard.layout import structure_errors
 from schemas import GENERIC_PROFILE
 from teachers.base import DepthKind
 
-# h5py's errors for an object or chunk it cannot read (see labelgen.shard.validate.READ_ERRORS)
-_H5_READ_ERRORS = (OSError, RuntimeError)
-
-
-def _where(h5: h5py.Group) -> str:
-    try:
-        return h5.file.filename
-    except (ValueError, RuntimeError):  # a closed file
-        return "<closed shard>"
-
-
-def read_dataset(h5: h5py.Group, name: str, selection: Any = ()) -> np.ndarray:
-    """``h5[name][selection]`` (strings decoded), any HDF5 failure a ShardError naming the file
-    and the dataset: a checksum mismatch, a corrupt gzip chunk, a truncated file."""
-    full = f"{h5.name.rstrip('/')}/{name}".lstrip("/")
-    try:
-        ds = h5[name]
-    except KeyError:
-        raise ShardError(f"{_where(h5)}: no dataset {full}") from None
-    except _H5_READ_ERRORS as exc:
-        raise ShardError(f"{_where(h5)}: cannot open dataset {full}: {exc}") from None
-    if not isinstance(ds, h5py.Dataset):
-        raise ShardError(f"{_where(h5)}: {full} is a group, not a dataset")
-    try:
-        return ds.asstr()[selection] if h5py.check_string_dtype(ds.dtype) else ds[selection]
-    except _H5_READ_ERRORS as exc:
-        raise ShardError(f"{_where(h5)}: cannot read {full}: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise ShardError(f"{_where(h5)}: cannot read {full}: {exc}") from None
-
-
-def _encoding(ds: h5py.Dataset) -> str:
-    """A feature dataset's encoding: its ``encoding`` attribute, else (shards written before the
-    attribute existed) its dtype, which is then float16 or float32."""
-    value = ds.attrs.get("encoding")
-    if isinstance(value, bytes):
-        value = value.decode()
-    return str(value) if value is not None else str(ds.dtype)
-
-
-def _frame_rows(selection: Any) -> tuple[Any, tuple[Any, ...]]:
-    """A selection split into its frame-axis part and the rest."""
-    parts = selection if isinstance(selection, tuple) else (selection,)
-    return (parts[0], parts[1:]) if parts else (slice(None), ())
-
-
-def decode_feature(h5: h5py.Group, name: str, selection: Any = ()) -> np.ndarray:
-    """Feature map dataset ``name`` under ``h5`` (e.g. ``features/layer_2`` of the file, or
-    ``aligned/layer_2`` of a ``trainer/<input>`` group) at ``selection``, decoded to float32
-    whatever its encoding (schemas/shard_v2.md, "Feature encodings"): float16 and float32 as
-    stored, bfloat16 (uint16 bits) shifted into float32's upper half, int8 times its per-frame
-    per-channel scale (the dataset named by its ``scale`` attribute). ``selection`` indexes the
-    (F, C, h, w) dataset; its first part picks frames (an int, a slice or a list of rows).
-    Every reader of feature maps (``Shard.features``, ``TrainerTargets.feature``, the training
-    Datasets) goes through here; failures are ShardErrors naming the file and the dataset."""
-    full = f"{h5.name.rstrip('/')}/{name}".lstrip("/")
-    try:
-        ds = h5[name]
-        encoding = _encoding(ds) if isinstance(ds, h5py.Dataset) else None
-    except KeyError:
-        raise ShardError(f"{_where(h5)}: no dataset {full}") from None
-    except (*_H5_READ_ERRORS, UnicodeDecodeError) as exc:
-        raise ShardError(f"{_where(h5)}: cannot read the attributes of {full}: {exc}") from None
-    if encoding in ("float16", "float32"):
-        return np.asarray(read_dataset(h5, name, selection), dtype=np.float32)
-    if encoding == "bfloat16":
-        return bfloat16_to_float32(read_dataset(h5, name, selection))
-    if encoding != "int8":
-        raise ShardError(f"{_where(h5)}: {full} has an unknown feature encoding {encoding!r} (dtype {ds.dtype})")
-    rows, rest = _frame_rows(selection)
-    try:
-        scale_name = ds.attrs["scale"]
-        scale_name = scale_name.decode() if isinstance(scale_name, bytes) else str(scale_name)
-    except (KeyError, *_H5_READ_ERRORS, UnicodeDecodeError):
-        raise ShardError(f"{_where(h5)}: int8 feature {full} has no readable scale attribute") from None
-    data = read_dataset(h5, name, rows)
-    scale = np.asarray(read_dataset(h5.file, scale_name, rows), dtype=np.float32)
-    where = f"{_where(h5)}: {scale_name.lstrip('/')} (the scales of {full})"
-    if scale.shape != data.shape[:-2]:
-        raise ShardError(f"{where} has shape {scale.shape} where the map's frames and channels are {data.shape[:-2]}")
-    if not np.all(np.isfinite(scale) & (scale > 0)):
-        raise ShardError(f"{where} must be finite and > 0, got {scale[~(np.isfinite(scale) & (scale > 0))][:3].tolist()}")
-    out = data.astype(np.float32) * scale[..., None, None]
-    if rest:
-        out = out[rest] if np.ndim(rows) == 0 and not isinstance(rows, slice) else out[(slice(None), *rest)]
-    return out
 
 
 def check_open(path: Path, h5: h5py.File) -> None:
@@ -214,7 +129,7 @@ class Shard:
                     if isinstance(value, np.generic):
                         value = value.item()
                     out[key] = value
-            except (*_H5_READ_ERRORS, UnicodeDecodeError) as exc:
+            except (*H5_READ_ERRORS, UnicodeDecodeError) as exc:
                 raise ShardError(f"{self.path}: cannot read the root attributes: {exc}") from None
             self._attrs = out
         return self._attrs
@@ -334,7 +249,7 @@ class Shard:
     def feature_stride(self, name: str) -> float:
         try:
             return float(self._file[f"features/{name}"].attrs["stride"])
-        except (KeyError, TypeError, ValueError, *_H5_READ_ERRORS):
+        except (KeyError, TypeError, ValueError, *H5_READ_ERRORS):
             raise ShardError(f"{self.path}: features/{name} has no readable stride attribute") from None
 
     def features(self, name: str, index: int) -> np.ndarray:
@@ -405,7 +320,7 @@ class TrainerTargets:
         """(height, width) of the trainer's input frames."""
         try:
             height, width = (int(v) for v in self.group.attrs["input_hw"])
-        except (KeyError, TypeError, ValueError, *_H5_READ_ERRORS):
+        except (KeyError, TypeError, ValueError, *H5_READ_ERRORS):
             raise ShardError(f"{self.shard.path}: trainer/{self.name} has no readable input_hw (height, width)") from None
         return height, width
 
