@@ -93,6 +93,10 @@ class Profile:
     #: Its shards label an empty mask with the placeholder 0 (the trainer's convention), not NaN:
     #: such labels are not usable (labelgen.health).
     empty_label_is_placeholder: ClassVar[bool] = False
+    #: What its shards add to the common layout, in schemas/shard_v2.json's terms
+    #: (``{"attributes": {...}, "groups": {...}, "datasets": {...}}``), checked by ``labelgen validate``
+    #: as required in its shards; a plugin declares it here, the built-ins in the schema file itself.
+    schema_section: ClassVar[dict[str, Any]] = {}
 
     def __post_init__(self) -> None:
         self.check()

@@ -11,54 +11,9 @@ from typing import Iterable
 from labelgen import health
 from labelgen.qa.aggregate import DatasetQA, RuleResult, default_rules
 from labelgen.qa.metrics import CRITERIA, GEOMETRY_WEAK, METRICS, SequenceQA
+from labelgen.qa.style import CSS
 
 THUMBS_SHOWN = 8  # outlier cards shown per criterion; the rest (and a table of all) fold out
-
-CSS = """
-* { box-sizing: border-box; }
-body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, "DejaVu Sans", sans-serif; font-size: 15px;
-       color: #1d2330; background: #f3f5f8; margin: 0; line-height: 1.45; }
-main { max-width: 1220px; margin: 0 auto; padding: 0 24px 48px; }
-header.top { background: #1d2330; color: #fff; padding: 22px 0 18px; margin-bottom: 22px; }
-header.top .inner { max-width: 1220px; margin: 0 auto; padding: 0 24px; display: flex; align-items: center; gap: 22px; }
-header.top h1 { font-size: 26px; margin: 0 0 4px; font-weight: 650; letter-spacing: 0.2px; }
-header.top .meta { color: #b8c1d1; font-size: 13.5px; }
-.verdict { font-size: 24px; font-weight: 800; padding: 10px 22px; border-radius: 8px; letter-spacing: 1px; white-space: nowrap; }
-.verdict.pass { background: #1e9e5a; } .verdict.fail { background: #d63a3a; } .verdict.none { background: #6b7487; font-size: 18px; }
-section, .card { background: #fff; border-radius: 10px; box-shadow: 0 1px 3px rgba(20,30,50,.12); padding: 18px 22px; margin: 0 0 18px; }
-h2 { font-size: 21px; margin: 6px 0 12px; border-bottom: 2px solid #e3e7ee; padding-bottom: 6px; }
-h2 small, h3 small { color: #6b7487; font-weight: 400; font-size: 14px; }
-h3 { font-size: 17px; margin: 22px 0 8px; color: #25324a; }
-.cards { display: grid; grid-template-columns: repeat(auto-fill, minmax(165px, 1fr)); gap: 10px; margin: 8px 0 6px; }
-.kpi { background: #f6f8fb; border: 1px solid #e3e7ee; border-radius: 8px; padding: 9px 12px; }
-.kpi .v { font-size: 21px; font-weight: 700; font-variant-numeric: tabular-nums; }
-.kpi .l { font-size: 12.5px; color: #5b6577; }
-.kpi.bad { background: #fdeaea; border-color: #f1a7a7; } .kpi.bad .v { color: #b82424; }
-table { border-collapse: collapse; width: 100%; font-size: 13.5px; margin: 6px 0 10px; }
-th, td { padding: 5px 9px; border-bottom: 1px solid #e8ebf0; text-align: left; vertical-align: top; }
-th { background: #eef1f6; font-weight: 600; font-size: 12.5px; color: #3a4558; position: sticky; top: 0; }
-td.n, th.n { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
-tr.pooled td { font-weight: 600; background: #f7f9fc; }
-td.bad { background: #fdeaea; color: #b82424; font-weight: 700; }
-.tag { display: inline-block; font-size: 11px; font-weight: 700; padding: 1px 6px; border-radius: 4px; margin-left: 4px; }
-.tag.standin { background: #ffe3c2; color: #9a4a00; } .tag.ok { background: #d9f2e3; color: #17653c; }
-.tag.fail { background: #fbd5d5; color: #a11d1d; } .tag.na { background: #e6e9ef; color: #545d6e; }
-img.fig { width: 100%; max-width: 1150px; display: block; margin: 6px 0; }
-.note { color: #4a5365; background: #f6f8fb; border-left: 4px solid #9fb1cc; padding: 7px 12px; margin: 8px 0; font-size: 14px; }
-.warn { border-left-color: #e59a3c; background: #fff6ea; }
-.grid { display: flex; flex-wrap: wrap; gap: 10px; }
-.thumb { width: 128px; background: #f6f8fb; border: 1px solid #e3e7ee; border-radius: 6px; padding: 5px; font-size: 11.5px;
-         text-align: center; line-height: 1.3; }
-.thumb img { max-width: 100%; height: 120px; object-fit: contain; display: block; margin: 0 auto 3px; background: #20242c; }
-h4 { font-size: 14.5px; margin: 14px 0 6px; color: #25324a; } h4 small { color: #6b7487; font-weight: 400; }
-.thumb .noimg { height: 120px; display: flex; align-items: center; justify-content: center; color: #8a93a3; font-size: 11.5px;
-                text-align: center; background: #eceff4; border-radius: 4px; margin-bottom: 4px; }
-.thumb code { font-size: 10.5px; word-break: break-all; color: #44506a; }
-code { background: #eef1f6; padding: 1px 4px; border-radius: 3px; font-size: 12.5px; }
-nav a { margin-right: 14px; color: #2a5db0; text-decoration: none; } nav a:hover { text-decoration: underline; }
-ul.viol { margin: 6px 0; padding-left: 20px; } ul.viol li { color: #a11d1d; margin: 2px 0; }
-details summary { cursor: pointer; color: #2a5db0; margin: 6px 0; }
-"""
 
 
 def _img(data: bytes, alt: str, cls: str = "fig") -> str:
@@ -162,29 +117,32 @@ def _outliers(ds: DatasetQA, thumbs: dict[tuple, tuple[bytes | None, str]]) -> s
     return "".join(parts) or '<p class="note">No outliers: the tables hold no instances to rank.</p>'
 
 
-def _dataset_section(ds: DatasetQA, k: int, figures: dict[str, bytes | None], thumbs, broken: _Broken) -> str:
-    deptr = ds.any_clips
-    h = [f'<section id="ds{k}"><h2>{escape(ds.name)} <small>{len(ds.sequences)} sequence(s) · profile '
-         f'{escape(", ".join(sorted(ds.profiles)))} · depth kind {escape(", ".join(sorted(ds.kinds)))}</small></h2>',
-         _kpis(ds, broken)]
+def _lead(ds: DatasetQA, q: SequenceQA | None) -> list[str]:
+    """The first cells of every metric row: the sequence (None: the pooled dataset) and its tracks."""
+    if q is None:
+        return [f"<td>all {len(ds.sequences)} (pooled)</td>", f'<td class="n">{sum(s.tracks for s in ds.sequences):,}</td>']
+    return [f'<td title="{escape(q.path)}">{escape(q.sequence)}</td>', f'<td class="n">{q.tracks:,}</td>']
 
-    def lead(q):
-        if q is None:
-            return [f"<td>all {len(ds.sequences)} (pooled)</td>", f'<td class="n">{sum(s.tracks for s in ds.sequences):,}</td>']
-        return [f'<td title="{escape(q.path)}">{escape(q.sequence)}</td>', f'<td class="n">{q.tracks:,}</td>']
 
-    # coverage
+def _metric_table(ds: DatasetQA, broken: _Broken, extra: list[tuple[str, bool]], metrics: list[str], lead_of) -> str:
+    """A metric table: sequence, tracks, the ``extra`` lead columns (cells from ``lead_of``), then ``metrics``."""
+    return _table([("sequence", False), ("tracks", True)] + extra + [(m, True) for m in metrics],
+                  _metric_rows(ds, metrics, broken, [], lead_of))
+
+
+def _coverage_part(ds: DatasetQA, broken: _Broken) -> list[str]:
     cov = ["frames", "instances", "instances_per_frame", "empty_mask_rate", "fallback_rate", "flagged_rate", "clipped_rate",
            "no_depth_rate", "stand_in_teachers"]
 
     def cov_lead(q):
-        return lead(q) + [_teacher_cell(q, ds, "depth"), _teacher_cell(q, ds, "segmenter")]
+        return _lead(ds, q) + [_teacher_cell(q, ds, "depth"), _teacher_cell(q, ds, "segmenter")]
 
-    h.append("<h3>Coverage</h3>")
-    h.append(_table([("sequence", False), ("tracks", True), ("depth", False), ("segmenter", False)] +
-                    [(m, True) for m in cov], _metric_rows(ds, cov, broken, [], cov_lead)))
-    # label health: degenerate labels (labelgen.health)
-    h.append("<h3>Label health <small>degenerate labels: a constant or all-zero teacher, a clamp, frozen tracks</small></h3>")
+    return ["<h3>Coverage</h3>", _metric_table(ds, broken, [("depth", False), ("segmenter", False)], cov, cov_lead)]
+
+
+def _health_part(ds: DatasetQA, broken: _Broken) -> list[str]:
+    """Label health: degenerate labels (labelgen.health)."""
+    h = ["<h3>Label health <small>degenerate labels: a constant or all-zero teacher, a clamp, frozen tracks</small></h3>"]
     sick = [(q, line) for q in ds.sequences for line in q.problems]
     if sick:
         h.append('<p class="note warn"><b>Degenerate labels</b>:</p><ul class="viol">' + "".join(
@@ -196,32 +154,36 @@ def _dataset_section(ds: DatasetQA, k: int, figures: dict[str, bytes | None], th
 
     def hea_lead(q):
         if q is None:
-            return lead(q) + ["<td></td>", f'<td class="n">{sum(s.health.get("tracks_tested", 0) for s in ds.sequences):,}</td>']
+            return _lead(ds, q) + ["<td></td>", f'<td class="n">{sum(s.health.get("tracks_tested", 0) for s in ds.sequences):,}</td>']
         value, side = q.health.get("saturated_value"), q.health.get("saturated_side")
         extreme = "-" if value is None else f"{side} {value:.6g}"
-        return lead(q) + [f"<td>{escape(extreme)}</td>", f'<td class="n">{q.health.get("tracks_tested", 0):,}</td>']
+        return _lead(ds, q) + [f"<td>{escape(extreme)}</td>", f'<td class="n">{q.health.get("tracks_tested", 0):,}</td>']
 
-    h.append(_table([("sequence", False), ("tracks", True), ("saturated at", False), ("tracks tested", True)]
-                    + [(m, True) for m in hea], _metric_rows(ds, hea, broken, [], hea_lead)))
-    # temporal
-    h.append("<h3>Temporal consistency <small>frame-to-frame change of each track's normalised label</small></h3>")
+    h.append(_metric_table(ds, broken, [("saturated at", False), ("tracks tested", True)], hea, hea_lead))
+    return h
+
+
+def _temporal_part(ds: DatasetQA, figures: dict[str, bytes | None], broken: _Broken) -> list[str]:
+    h = ["<h3>Temporal consistency <small>frame-to-frame change of each track's normalised label</small></h3>"]
     if figures.get("temporal"):
         h.append(_img(figures["temporal"], "temporal consistency"))
     tmp = ["temporal_change_mean", "temporal_change_p95", "track_change_max", "track_change_ratio"]
 
     def tmp_lead(q):
-        base = lead(q)
         if q is None:
             tracks = ds.worst_tracks.items()
             worst = f"{tracks[0]['sequence']} #{tracks[0]['track']}" if tracks else "-"
         else:
             worst = f"#{q.worst_tracks[0]['track']} ({q.worst_tracks[0]['steps']} steps)" if q.worst_tracks else "-"
-        return base + [f"<td>{escape(worst)}</td>"]
+        return _lead(ds, q) + [f"<td>{escape(worst)}</td>"]
 
-    h.append(_table([("sequence", False), ("tracks", True), ("jitteriest track", False)] + [(m, True) for m in tmp],
-                    _metric_rows(ds, tmp, broken, [], tmp_lead)))
-    # seams
-    h.append("<h3>Window seams</h3>")
+    h.append(_metric_table(ds, broken, [("jitteriest track", False)], tmp, tmp_lead))
+    return h
+
+
+def _seams_part(ds: DatasetQA, figures: dict[str, bytes | None], broken: _Broken) -> list[str]:
+    deptr = ds.any_clips
+    h = ["<h3>Window seams</h3>"]
     for note in sorted({n for q in ds.sequences for n in q.notes if n.startswith("window seams")}):
         h.append(f'<p class="note">{escape(note)}</p>')
     if figures.get("seams"):
@@ -231,15 +193,17 @@ def _dataset_section(ds: DatasetQA, k: int, figures: dict[str, bytes | None], th
 
     def seam_lead(q):
         if q is None:
-            return lead(q) + ["<td></td>"]
+            return _lead(ds, q) + ["<td></td>"]
         w = q.windows
         text = f"{w['windows']} windows, {w['boundaries']} boundaries" if w else ("clips" if q.clips else "-")
-        return lead(q) + [f"<td>{escape(text)}</td>"]
+        return _lead(ds, q) + [f"<td>{escape(text)}</td>"]
 
-    h.append(_table([("sequence", False), ("tracks", True), ("windows", False)] + [(m, True) for m in seam],
-                    _metric_rows(ds, seam, broken, [], seam_lead)))
-    # geometry
-    h.append("<h3>Geometry sanity <small>ground-level scenes: lower in the image is nearer</small></h3>")
+    h.append(_metric_table(ds, broken, [("windows", False)], seam, seam_lead))
+    return h
+
+
+def _geometry_part(ds: DatasetQA, figures: dict[str, bytes | None], broken: _Broken) -> list[str]:
+    h = ["<h3>Geometry sanity <small>ground-level scenes: lower in the image is nearer</small></h3>"]
     if figures.get("geometry"):
         h.append(_img(figures["geometry"], "geometry"))
     weak = [q for q in ds.sequences if q.metrics.get("geometry_corr_median") is not None
@@ -252,14 +216,16 @@ def _dataset_section(ds: DatasetQA, k: int, figures: dict[str, bytes | None], th
 
     def geo_lead(q):
         if q is None:
-            return lead(q) + ["<td></td>"]
+            return _lead(ds, q) + ["<td></td>"]
         frames = ", ".join(f"{f['frame']} ({f['corr']:+.2f})" for f in q.worst_frames[:4]) or "-"
-        return lead(q) + [f"<td>{escape(frames)}</td>"]
+        return _lead(ds, q) + [f"<td>{escape(frames)}</td>"]
 
-    h.append(_table([("sequence", False), ("tracks", True), ("weakest frames (corr)", False)] + [(m, True) for m in geo],
-                    _metric_rows(ds, geo, broken, [], geo_lead)))
-    # masks
-    h.append("<h3>Mask quality</h3>")
+    h.append(_metric_table(ds, broken, [("weakest frames (corr)", False)], geo, geo_lead))
+    return h
+
+
+def _masks_part(ds: DatasetQA, figures: dict[str, bytes | None], broken: _Broken) -> list[str]:
+    h = ["<h3>Mask quality</h3>"]
     if figures.get("masks"):
         h.append(_img(figures["masks"], "mask quality"))
     h.append('<p class="note">The shard stores the depth mean and median over the <i>mask</i> '
@@ -274,26 +240,41 @@ def _dataset_section(ds: DatasetQA, k: int, figures: dict[str, bytes | None], th
     h.append(_table([("class", True), ("instances", True), ("with a mask", True), ("empty mask", True), ("fill p05", True),
                      ("fill median", True), ("fill p95", True)], cls_rows))
     mask = ["mask_fill_median", "mask_fill_p05", "mean_median_gap_p95"]
-    h.append(_table([("sequence", False), ("tracks", True)] + [(m, True) for m in mask],
-                    _metric_rows(ds, mask, broken, [], lead)))
-    # outliers
+    h.append(_metric_table(ds, broken, [], mask, lambda q: _lead(ds, q)))
+    return h
+
+
+def _features_part(ds: DatasetQA) -> list[str]:
+    h = ["<h3>Feature maps</h3>"]
+    feats = ds.features_table()
+    if not feats:
+        return h + ['<p class="note">No feature maps stored in these shards.</p>']
+    rows = []
+    for f in feats:
+        bad = ' class="n bad"' if f["nan"] or f["inf"] else ' class="n"'
+        cells = [f"<td>{escape(f['layer'])}</td>", f'<td class="n">{f["shards"]}</td>', f'<td class="n">{f["frames_read"]}</td>']
+        cells += [f'<td class="n">{"n/a" if f[k] is None else f"{f[k]:.4g}"}</td>' for k in ("norm_mean", "norm_min", "norm_max")]
+        cells += [f"<td{bad}>{f['nan']}</td>", f"<td{bad}>{f['inf']}</td>"]
+        rows.append("<tr>" + "".join(cells) + "</tr>")
+    h.append(_table([("layer", False), ("shards", True), ("frames read", True), ("mean cell norm", True),
+                     ("min (frame)", True), ("max (frame)", True), ("NaN", True), ("Inf", True)], rows))
+    return h
+
+
+def _dataset_section(ds: DatasetQA, k: int, figures: dict[str, bytes | None], thumbs, broken: _Broken) -> str:
+    """One dataset's section: its KPIs, then one part per QA section (parts joined by newlines)."""
+    h = [f'<section id="ds{k}"><h2>{escape(ds.name)} <small>{len(ds.sequences)} sequence(s) · profile '
+         f'{escape(", ".join(sorted(ds.profiles)))} · depth kind {escape(", ".join(sorted(ds.kinds)))}</small></h2>',
+         _kpis(ds, broken)]
+    h += _coverage_part(ds, broken)
+    h += _health_part(ds, broken)
+    h += _temporal_part(ds, figures, broken)
+    h += _seams_part(ds, figures, broken)
+    h += _geometry_part(ds, figures, broken)
+    h += _masks_part(ds, figures, broken)
     h.append("<h3>Outliers <small>the worst instances by each criterion; <code>labelgen preview</code> draws their frame</small></h3>")
     h.append(_outliers(ds, thumbs))
-    # features
-    h.append("<h3>Feature maps</h3>")
-    feats = ds.features_table()
-    if feats:
-        rows = []
-        for f in feats:
-            bad = ' class="n bad"' if f["nan"] or f["inf"] else ' class="n"'
-            cells = [f"<td>{escape(f['layer'])}</td>", f'<td class="n">{f["shards"]}</td>', f'<td class="n">{f["frames_read"]}</td>']
-            cells += [f'<td class="n">{"n/a" if f[k] is None else f"{f[k]:.4g}"}</td>' for k in ("norm_mean", "norm_min", "norm_max")]
-            cells += [f"<td{bad}>{f['nan']}</td>", f"<td{bad}>{f['inf']}</td>"]
-            rows.append("<tr>" + "".join(cells) + "</tr>")
-        h.append(_table([("layer", False), ("shards", True), ("frames read", True), ("mean cell norm", True),
-                         ("min (frame)", True), ("max (frame)", True), ("NaN", True), ("Inf", True)], rows))
-    else:
-        h.append('<p class="note">No feature maps stored in these shards.</p>')
+    h += _features_part(ds)
     h.append("</section>")
     return "\n".join(h)
 

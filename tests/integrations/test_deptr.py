@@ -116,8 +116,41 @@ def test_collate_without_images_or_features(deptr_parity_shard: Path) -> None:
     ds = DeptrClipDataset(deptr_parity_shard, trainer_input="native", images=False, features=None)
     batch = collate([ds[0]])
     assert batch.images is None and batch.depth_fea is None and len(batch.targets) == 4
-    moved = batch.to("cpu")
-    assert torch.equal(moved.depths[0], batch.depths[0]) and moved.targets[0]["image_path"] == batch.targets[0]["image_path"]
+    moved = batch.to("meta")  # a move that shows (on CPU, "cpu" is a no-op): the Nones stay None
+    assert moved.images is None and moved.depth_fea is None
+    assert all(d.device.type == "meta" for d in moved.depths)
+    assert moved.targets[0]["image_path"] == batch.targets[0]["image_path"]
+
+
+def test_batch_to_moves_every_tensor_and_keeps_the_rest(raw: DeptrClipDataset) -> None:
+    """``DeptrBatch.to``: every tensor of the batch (images, each target's tensors, depths, the
+    loaded feature maps) on the device, shapes and dtypes kept, the rest (strings, numbers, the
+    unloaded map's None) as it was, the batch itself unchanged. The "meta" device makes the move
+    visible without a GPU."""
+    batch = collate([raw[0], raw[1]])
+    moved = batch.to(torch.device("meta"), non_blocking=True)
+
+    def same_but_meta(before: torch.Tensor, after: torch.Tensor) -> None:
+        assert before.device.type == "cpu" and after.device.type == "meta"
+        assert after.shape == before.shape and after.dtype == before.dtype
+
+    same_but_meta(batch.images, moved.images)
+    assert len(moved.targets) == len(batch.targets) == len(moved.depths) == 8
+    tensors = 0
+    for before, after in zip(batch.targets, moved.targets):
+        assert after.keys() == before.keys()
+        for key, value in before.items():
+            if isinstance(value, torch.Tensor):
+                same_but_meta(value, after[key])
+                tensors += 1
+            else:  # image_path, boxes_fmt, frame, frame_index: kept as they are
+                assert after[key] == value and type(after[key]) is type(value), key
+    assert tensors == 8 * 9  # per target: boxes, labels, image_id, area, iscrowd, orig_size, depth, depth_valid, track_ids
+    for before, after in zip(batch.depths, moved.depths):
+        same_but_meta(before, after)
+    assert len(moved.depth_fea) == 4 and batch.depth_fea[0] is None and moved.depth_fea[0] is None
+    for before, after in zip(batch.depth_fea[1:], moved.depth_fea[1:]):
+        same_but_meta(before, after)
 
 
 def test_alignment_loss_from_ready_is_the_loss_on_raw_maps(aligned: DeptrClipDataset, raw: DeptrClipDataset) -> None:

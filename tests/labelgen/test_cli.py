@@ -122,18 +122,38 @@ def test_validate_names_a_file_it_cannot_open_once(runner, tmp_path):
     assert res.output.count(str(bad)) == 1 and "  - cannot open as HDF5: " in res.output
 
 
-def test_a_reader_that_goes_away_stops_the_output_quietly():
-    """``labelgen teachers | head -1``: the pipe's reader closes early; no error line, no traceback."""
+def test_a_reader_that_goes_away_stops_the_output_quietly(runner):
+    """``labelgen teachers | head -1``: the pipe's reader closes early; exit 141, no error line, no traceback.
+
+    Deterministic on any machine: the reader goes away only once labelgen has written its first
+    byte (its imports are done, it is writing), through a pipe shrunk to one page, smaller than
+    the rest of the output, so labelgen cannot have written it all before: a later write of its
+    meets the closed pipe."""
+    import fcntl
+    import os
+    import select
     import subprocess
     import sys
 
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "labelgen.cli", "teachers"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
-    proc.stdout.close()  # before labelgen writes: its first write meets a pipe nobody reads
-    stderr = proc.stderr.read()
+    if not hasattr(fcntl, "F_SETPIPE_SZ"):
+        pytest.skip("needs Linux's F_SETPIPE_SZ (a pipe smaller than the output)")
+    output = runner.invoke(main, ["teachers"]).output.encode()  # what it writes, in-process
+    read_end, write_end = os.pipe()
+    try:
+        capacity = fcntl.fcntl(read_end, fcntl.F_SETPIPE_SZ, 4096)  # one page (the kernel may round up)
+        assert len(output) > capacity + 1, f"'labelgen teachers' writes {len(output)} bytes: the pipe ({capacity}) could hold it all"
+        proc = subprocess.Popen([sys.executable, "-m", "labelgen.cli", "teachers"], stdout=write_end, stderr=subprocess.PIPE)
+    finally:
+        os.close(write_end)
+    try:
+        assert select.select([read_end], [], [], 60)[0], "labelgen wrote nothing in 60 s"
+        assert os.read(read_end, 1) == output[:1]
+    finally:
+        os.close(read_end)  # the reader goes away: at most capacity + 1 bytes were taken
+    stderr = proc.stderr.read().decode()
     assert proc.wait(timeout=60) == 141, stderr  # 128 + SIGPIPE, as git
-    assert "error" not in stderr and "Traceback" not in stderr and "Exception ignored" not in stderr, stderr
+    for text in ("error", "Broken pipe", "BrokenPipeError", "Traceback", "Exception ignored"):
+        assert text not in stderr, stderr
 
 
 def test_python_m_labelgen_is_the_command(tmp_path):

@@ -30,6 +30,7 @@ from teachers.depth.file import FileDepth
 from teachers.segment.simple import EllipseSegmenter
 
 from shard_compare import assert_same_labels, assert_same_shard  # noqa: E402 (tests/labelgen)
+from thread_watch import still_running, threads_started  # noqa: E402 (tests/labelgen)
 
 
 # -- teachers for the tests ----------------------------------------------------------------------
@@ -351,13 +352,15 @@ def test_a_failing_stage_is_raised_naming_the_sequence_and_leaves_no_shard_and_n
     else:
         _fail_writer_at(monkeypatch, 6)
         expected = (OSError, "the writer fell over")
-    before = threading.active_count()
     out = tmp_path / "out"
-    with pytest.raises(expected[0], match=expected[1]) as info:
+    with threads_started() as started, pytest.raises(expected[0], match=expected[1]) as info:
         label_sequence(hd_seq, depth, segmenter, RunConfig(profile=DefaultProfile(window=4, stride=2)), out / "HD-01.h5", overlap=overlap)
     assert f"labelgen: sequence HD-01 failed in the {stage} stage" in info.value.__notes__
     assert list(out.iterdir()) == []  # no shard, no temp file
-    assert threading.active_count() == before, [t.name for t in threading.enumerate()]  # joined, not left to end
+    # the threads it started (other tests' leftover threads do not count) are joined, not left to end
+    assert still_running(started) == [], [t.name for t in started]
+    if overlap:  # (the watch sees them: the stages' threads)
+        assert {f"labelgen-{name}" for name in ("decode", "teacher", "stitch", "segment", "label")} <= {t.name for t in started}
 
 
 def test_a_failure_stops_the_other_stages_promptly(hd_seq, tmp_path):
@@ -373,7 +376,6 @@ def test_a_failure_stops_the_other_stages_promptly(hd_seq, tmp_path):
 
 @pytest.mark.parametrize("where", ["teacher", "caller"])
 def test_keyboard_interrupt_aborts_cleanly(hd_seq, tmp_path, where):
-    before = threading.active_count()
     out = tmp_path / "out"
     out.mkdir()
     depth = ShapedDepth()
@@ -395,10 +397,12 @@ def test_keyboard_interrupt_aborts_cleanly(hd_seq, tmp_path, where):
             if len(frames) == 3:
                 raise KeyboardInterrupt
 
-    with pytest.raises(KeyboardInterrupt):
+    with threads_started() as started, pytest.raises(KeyboardInterrupt):
         label_sequence(hd_seq, depth, SlowEllipse(), RunConfig(profile=DefaultProfile(window=4, stride=2)), out / "HD-01.h5", on_frame=on_frame)
     assert list(out.iterdir()) == []
-    assert threading.active_count() == before, [t.name for t in threading.enumerate()]  # joined, not left to end
+    # the threads it started (other tests' leftover threads do not count) are joined, not left to end
+    assert any(t.name.startswith("labelgen-") for t in started), [t.name for t in started]
+    assert still_running(started) == [], [t.name for t in started]
 
 
 # -- bounded memory ------------------------------------------------------------------------------

@@ -38,6 +38,9 @@ from teachers.base import DepthKind
 
 REPO = Path(__file__).resolve().parents[2]
 STOPS = {"SIGINT": 130, "SIGTERM": 143, "SIGHUP": 129}
+# tests/sleepy_teachers: a stand-in segmenter that sleeps a fixed time per frame and, with this
+# variable set to a file name, appends a line there per frame segmented (how far a run is).
+PROGRESS_ENV = "LABELGEN_TEST_PROGRESS"
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +55,8 @@ def big_shard_root(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def two_sequence_root(tmp_path_factory) -> Path:
-    """Two sequences labelled with GrabCut: a run writes shards for most of a second, long enough to kill."""
+    """Two sequences of 16 frames: with the sleepy segmenter (:func:`_slow`) each shard takes at least
+    16 x its sleep per frame, however fast the machine, long enough to kill it mid-shard."""
     from labelgen.synthetic import make_demo_sequence
 
     root = tmp_path_factory.mktemp("kills")
@@ -62,7 +66,15 @@ def two_sequence_root(tmp_path_factory) -> Path:
 
 
 BIG = ["--depth", "file", "--segmenter", "box", "--save-depth", "--depth-compression", "none"]
-SLOW = ["--depth", "file", "--segmenter", "grabcut", "--save-depth"]
+FRAMES = 16  # per sequence of two_sequence_root
+
+
+def _slow(seconds: float) -> list[str]:
+    """A run slow in wall time, not CPU: the segmenter (tests/sleepy_teachers) sleeps ``seconds`` per frame."""
+    return ["--depth", "file", "--segmenter", f"sleepy_teachers.segment:SleepySegmenter:seconds={seconds}", "--save-depth"]
+
+
+SLOW = _slow(0.02)  # a shard takes >= 0.32 s: the repeated kills, whose every outcome is checked
 
 
 def _default_signals() -> None:
@@ -75,9 +87,27 @@ def _command(root: Path, out: Path, options: list[str]) -> list[str]:
     return [sys.executable, "-m", "labelgen.cli", "run", str(root), "--out", str(out), *options]
 
 
+def _env(progress: Path | None = None) -> dict[str, str]:
+    """The child's environment: tests/ on PYTHONPATH (for sleepy_teachers), and the progress file."""
+    env = {k: v for k, v in os.environ.items() if k != PROGRESS_ENV}
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO / "tests"), os.environ.get("PYTHONPATH")) if p)
+    if progress is not None:
+        env[PROGRESS_ENV] = str(progress)
+    return env
+
+
+def _frames_done(progress: Path) -> int:
+    """How many frames the run writing ``progress`` has segmented so far."""
+    try:
+        return progress.read_text(encoding="utf-8").count("\n")
+    except FileNotFoundError:
+        return 0
+
+
 def _run(root: Path, out: Path, options: list[str], preexec=_default_signals) -> subprocess.CompletedProcess:
     return subprocess.run(
         _command(root, out, options), cwd=REPO, capture_output=True, text=True, timeout=300, preexec_fn=preexec,
+        env=_env(),
     )
 
 
@@ -328,28 +358,31 @@ def test_an_ignored_signal_stays_ignored():
         signal.signal(signal.SIGHUP, previous)
 
 
-def _start(root: Path, out: Path) -> subprocess.Popen:
+def _start(root: Path, out: Path, options: list[str], progress: Path) -> subprocess.Popen:
     return subprocess.Popen(
-        _command(root, out, SLOW), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        preexec_fn=_default_signals,
+        _command(root, out, options), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=_default_signals, env=_env(progress),
     )
 
 
-def _kill_while_writing(root: Path, out: Path, signum: int, delay: float) -> tuple[subprocess.Popen, str, float | None]:
-    """Start a run, wait until it writes a shard (a temp file appears), wait ``delay`` s more,
-    send ``signum``. Returns the process, its stderr, and when (``time.time()``) the signal was
-    sent, ``None`` if the run had ended before."""
-    proc = _start(root, out)
+def _kill_while_writing(
+    root: Path, out: Path, signum: int, frames: int, options: list[str] = SLOW,
+) -> tuple[subprocess.Popen, str, float | None, int]:
+    """Start a run, wait until it writes a shard (a temp file appears) and its segmenter has done
+    ``frames`` frames (0: as the shard starts), send ``signum``. Returns the process, its stderr,
+    when (``time.time()``) the signal was sent (``None`` if the run had ended before) and how many
+    frames the run had segmented when it ended."""
+    progress = out.parent / f"progress-{out.name}-{time.monotonic_ns()}.txt"  # this run's own
+    proc = _start(root, out, options, progress)
     deadline = time.monotonic() + 120
-    while not _partials(out) and proc.poll() is None and time.monotonic() < deadline:
+    while (not _partials(out) or _frames_done(progress) < frames) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.005)
-    time.sleep(delay)
     sent_at = None
     if proc.poll() is None:
         sent_at = time.time()
         proc.send_signal(signum)
     _, stderr = proc.communicate(timeout=120)
-    return proc, stderr, sent_at
+    return proc, stderr, sent_at, _frames_done(progress)
 
 
 def _assert_no_half_written_shard(out: Path) -> None:
@@ -359,9 +392,12 @@ def _assert_no_half_written_shard(out: Path) -> None:
 
 @pytest.mark.parametrize("name", list(STOPS))
 def test_a_stop_signal_removes_the_temp_file_and_exits_128_plus_signal(name, two_sequence_root, tmp_path):
+    """The signal comes once the first shard's temp file exists and its first frame is segmented:
+    mid-shard, with >= 15 x 0.1 s of sleeping left in it, so no machine finishes it first."""
     out = tmp_path / "out"
-    proc, stderr, sent_at = _kill_while_writing(two_sequence_root, out, getattr(signal, name), 0.2)
+    proc, stderr, sent_at, done = _kill_while_writing(two_sequence_root, out, getattr(signal, name), 1, _slow(0.1))
     assert sent_at is not None, "the run ended before the signal"
+    assert 1 <= done < FRAMES and list(out.glob("*.h5")) == [], f"the signal did not land mid-shard ({done} frames)"
     assert proc.returncode == STOPS[name], stderr
     assert f"interrupted by {name}" in stderr and "Traceback" not in stderr and "Aborted" not in stderr
     assert _partials(out) == []
@@ -381,19 +417,18 @@ def _tables(out: Path) -> dict[str, dict[str, np.ndarray]]:
 @dataclass
 class Uninterrupted:
     tables: dict[str, dict[str, np.ndarray]]  # the shards' contents
-    writing: float  # seconds from the first temp file to the end of the process
+    frames: int  # frames the segmenter did in the whole run
 
 
 @pytest.fixture(scope="module")
 def uninterrupted(two_sequence_root, tmp_path_factory) -> Uninterrupted:
     out = tmp_path_factory.mktemp("uninterrupted")
-    proc = _start(two_sequence_root, out)
-    while not _partials(out) and proc.poll() is None:
-        time.sleep(0.005)
-    first = time.monotonic()
+    progress = out.parent / f"progress-{out.name}.txt"
+    proc = _start(two_sequence_root, out, SLOW, progress)
     _, stderr = proc.communicate(timeout=300)
     assert proc.returncode == 0, stderr
-    return Uninterrupted(_tables(out), time.monotonic() - first)
+    assert _frames_done(progress) == 2 * FRAMES, stderr
+    return Uninterrupted(_tables(out), _frames_done(progress))
 
 
 @pytest.mark.slow
@@ -405,10 +440,11 @@ def test_repeated_kills_leave_no_half_written_shard_and_a_rerun_matches_an_unint
     rng = random.Random(signum)
     out = tmp_path / "out"
     landed = 0
-    # As the first shard starts, then twice while the shards are written, whatever this machine's
-    # speed (the writing time of an uninterrupted run; a late one lands at the very end).
-    for delay in (0.0, *(rng.uniform(0.0, 0.8) * uninterrupted.writing for _ in range(2))):
-        proc, stderr, sent_at = _kill_while_writing(two_sequence_root, out, signum, delay)
+    # As the first shard starts, then twice at a random frame of the run, counted by the segmenter
+    # (so whatever this machine's speed; after the last frame it lands at the very end, and a run
+    # left fewer frames by an earlier kill may finish first).
+    for frames in (0, *(rng.randint(1, uninterrupted.frames) for _ in range(2))):
+        proc, stderr, sent_at, _ = _kill_while_writing(two_sequence_root, out, signum, frames)
         _assert_no_half_written_shard(out)
         if sent_at is None:
             assert proc.returncode == 0, stderr
