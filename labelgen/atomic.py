@@ -36,9 +36,10 @@ _PARTIAL = re.compile(r"^\.(?P<name>.+)\.(?P<pid>[0-9]+)\.partial$")
 _ERRNO_IN_TEXT = re.compile(r"errno = ([0-9]+)")  # how HDF5 reports the OS error inside its message
 
 
-def partial_path(path: Path) -> Path:
-    """The temporary name a file is written under: ``.<name>.<pid>.partial`` beside it."""
-    return path.with_name(f".{path.name}.{os.getpid()}.partial")
+def partial_path(path: Path, pid: int | None = None) -> Path:
+    """The temporary name a file is written under by process ``pid`` (default: this one):
+    ``.<name>.<pid>.partial`` beside it."""
+    return path.with_name(f".{path.name}.{os.getpid() if pid is None else pid}.partial")
 
 
 class StorageError(OSError):

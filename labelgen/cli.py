@@ -12,8 +12,8 @@ import click
 
 from labelgen import __version__
 from labelgen.cli_consume import export_coco_command, preview_command, qa_command, shard_paths
-from labelgen.cli_options import box_filter, count, filter_options, names
-from labelgen.cli_run import run_command
+from labelgen.cli_options import EXIT_FAILED, EXIT_STORAGE, EXIT_USAGE, box_filter, count, filter_options, names
+from labelgen.cli_run import run_command, status_command
 from labelgen.errors import LabelgenError
 from labelgen.labels import FLAGGED_MEANING
 from labelgen.profiles import profile_names
@@ -21,21 +21,16 @@ from labelgen.profiles import profile_names
 log = logging.getLogger("labelgen")
 
 
-#: Exit statuses (documented in ``labelgen --help`` and the README, "Exit codes").
-EXIT_FAILED = 1  # run: a sequence failed; validate: a shard is invalid
-EXIT_USAGE = 2  # a bad option or command line, a configuration or data error, an unreadable file
-EXIT_STORAGE = 3  # output storage failed: disk full, quota exceeded, file size limit
-# 128 + signal when stopped by SIGINT (130), SIGTERM (143) or SIGHUP (129); 141 (SIGPIPE) when the
-# reader of the output goes away.
-
 _EXIT_CODES_EPILOG = """\b
 Exit codes:
   0    success
   1    run: a sequence failed (the others were done); validate: a shard is invalid;
-       qa: a --fail-on rule is broken
+       qa: a --fail-on rule is broken; status: the job is not complete
   2    usage, configuration or data error (one line naming the option or file)
   3    output storage failed: disk full, quota exceeded or file size limit; the run stops
        there (every later shard would fail the same way) and removes its temp file
+  4    run: nothing failed, but shards were left to another run holding their locks
+       (see them with `labelgen status`; --wait waits for them)
   129  stopped by SIGHUP, 130 by SIGINT (Ctrl-C), 143 by SIGTERM: the shard being written
        is discarded (nothing half-written is left under a shard's name), finished shards
        are kept, and a rerun goes on from them
@@ -345,7 +340,7 @@ def validate(shards: tuple[Path, ...], deep: bool) -> None:
         else:
             click.secho(f"ok      {shard}", fg="green")
     if bad:
-        sys.exit(1)
+        sys.exit(EXIT_FAILED)
 
 
 @main.command()
@@ -376,6 +371,7 @@ def demo(out_dir: Path, profile: str, num_frames: int | None, seed: int) -> None
 
 
 main.add_command(run_command)
+main.add_command(status_command)
 main.add_command(export_coco_command)
 main.add_command(preview_command)
 main.add_command(qa_command)

@@ -8,6 +8,14 @@ import click
 
 from labelgen.errors import ConfigError
 
+#: Exit statuses (documented in ``labelgen --help`` and the README, "Exit codes").
+EXIT_FAILED = 1  # run: a sequence failed; validate: a shard is invalid; status: not complete
+EXIT_USAGE = 2  # a bad option or command line, a configuration or data error, an unreadable file
+EXIT_STORAGE = 3  # output storage failed: disk full, quota exceeded, file size limit
+EXIT_LOCKED = 4  # run: shards left to another run that holds their locks
+# 128 + signal when stopped by SIGINT (130), SIGTERM (143) or SIGHUP (129); 141 (SIGPIPE) when the
+# reader of the output goes away.
+
 
 def count(n: int, noun: str) -> str:
     """``1 window``, ``3 windows``."""

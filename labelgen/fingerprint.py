@@ -35,12 +35,6 @@ ATTRIBUTE = "input_fingerprint"
 CACHE_NAME = ".labelgen-sha256-cache.json"  # in the output folder
 
 
-def _sha256_bytes(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
-
-
-
-
 class HashCache:
     """SHA-256 of files, reused while a file's (size, mtime, inode, ctime) stay the same.
 
@@ -81,6 +75,25 @@ class HashCache:
         self._entries[key] = {"stamp": stamp, "sha256": digest}
         self._dirty = True
         return digest
+
+    def known_valid(self, shard: Path) -> bool:
+        """True if ``shard`` passed ``labelgen validate`` with its present stamp (size, mtime,
+        inode, ctime): a shard is replaced by a rename, which changes the stamp, so a rerun over
+        1,000 current shards need not read each one's tables again."""
+        try:
+            stamp = self._stamp(Path(shard).stat())
+        except OSError:
+            return False
+        entry = self._entries.get(f"valid:{Path(shard).resolve()}")
+        return entry is not None and entry.get("stamp") == stamp
+
+    def mark_valid(self, shard: Path) -> None:
+        try:
+            stamp = self._stamp(Path(shard).stat())
+        except OSError:
+            return
+        self._entries[f"valid:{Path(shard).resolve()}"] = {"stamp": stamp}
+        self._dirty = True
 
     def sha256_dir(self, path: Path) -> str:
         """One SHA-256 over a model folder, as :func:`teachers.base.sha256_dir` computes it
@@ -248,6 +261,16 @@ def _listing_changed(old: Any, new: Mapping[str, Any], verify: bool) -> str | No
             return "no content hash recorded"
         return "contents" if old["content"] != new.get("content") else None
     return "names, sizes or modification times" if old.get("stat") != new.get("stat") else None
+
+
+def lacks_content(old: Mapping[str, Any]) -> bool:
+    """Whether a recorded fingerprint lacks the content hash of its images or of a per-sequence
+    teacher input (written without ``--verify-images``)."""
+    listings = [old.get("images") or {}] + [
+        value for teacher in (old.get("teachers") or {}).values() for value in (teacher.get("inputs") or {}).values()
+        if isinstance(value, dict) and value.get("kind") == "sequence" and not value.get("missing")
+    ]
+    return any(isinstance(listing, dict) and "content" not in listing for listing in listings)
 
 
 def differences(old: Mapping[str, Any], new: Mapping[str, Any], verify: bool = False) -> list[str]:

@@ -143,3 +143,35 @@ class ShardLock:
 
     def __exit__(self, *exc: object) -> None:
         self.release()
+
+
+def remove_unheld_locks(folder: str | Path) -> list[Path]:
+    """Delete the lock files in ``folder`` that no process holds: what a killed run leaves when a
+    later run does not take that shard's lock (it skips a current shard). Each is removed the way
+    :meth:`ShardLock.release` removes its own, under the lock, so a run waiting on it takes a fresh
+    one. Returns the files removed."""
+    removed = []
+    try:
+        entries = sorted(p for p in Path(folder).iterdir() if p.name.startswith(".") and p.name.endswith(".h5.lock"))
+    except (FileNotFoundError, NotADirectoryError):
+        return removed
+    for path in entries:
+        try:
+            fd = os.open(path, os.O_RDWR)
+        except OSError:
+            continue  # gone meanwhile, or not ours to touch
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                continue  # held: a live run is writing that shard
+            try:
+                same = os.stat(path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                path.unlink(missing_ok=True)
+                removed.append(path)
+        finally:
+            os.close(fd)
+    return removed

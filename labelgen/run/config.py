@@ -144,6 +144,11 @@ class RayOptions:
     address: str | None = None
     workers: int | None = None
     gpus_per_worker: float | None = None
+    #: CPUs each actor asks for (None: its decode threads and its main thread, decode_workers + 1).
+    cpus_per_worker: float | None = None
+    #: A Ray runtime environment for the actors (``py_modules``, ``working_dir``, ``pip`` ...): how
+    #: plugin teachers and profiles reach the workers; a dict, or the path of a JSON file holding one.
+    runtime_env: dict | str | Path | None = None
 
 
 @dataclass(frozen=True)
@@ -156,7 +161,8 @@ class RunOptions:
     decoding threads; ``verify_images``: hash image contents for freshness; ``wait_for_locks``:
     wait for shards another run writes; ``shard``: a job array task (index, count); ``executor``
     and ``ray``: where sequences are labelled; ``allow_empty``: a run with nothing to label is no
-    error.
+    error; ``retries``: with Ray, how often a sequence whose worker died (a lost node, an OOM kill)
+    is started again on another worker (a data error is never retried).
     """
 
     device: str = "cpu"
@@ -173,6 +179,7 @@ class RunOptions:
     executor: str = "local"
     ray: RayOptions = field(default_factory=RayOptions)
     allow_empty: bool = False
+    retries: int = 2  # times a sequence whose worker died is started again elsewhere (Ray)
 
     def __post_init__(self) -> None:
         workers = self.decode_workers
@@ -180,6 +187,8 @@ class RunOptions:
             raise ConfigError(f"decode_workers (--decode-workers) {workers!r}: must be a whole number >= 0 (0: no threads)")
         if self.sequences is not None:
             object.__setattr__(self, "sequences", tuple(self.sequences))
+        if isinstance(self.retries, bool) or not isinstance(self.retries, int) or self.retries < 0:
+            raise ConfigError(f"retries (--retries) {self.retries!r}: must be a whole number >= 0")
 
     @classmethod
     def names(cls) -> set[str]:

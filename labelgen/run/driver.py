@@ -12,16 +12,16 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from labelgen import fingerprint as fp
 from labelgen.atomic import clean_up_dead_runs
-from labelgen.errors import ConfigError, LabelgenError
-from labelgen.lock import is_locked
-from labelgen.mot import Sequence, discover
+from labelgen.errors import ConfigError
+from labelgen.lock import ShardLock, ShardLocked, is_locked, remove_unheld_locks
+from labelgen.mot import Sequence
 from labelgen.run.config import RayOptions, RunConfig, RunOptions
-from labelgen.run.executor import get_executor
-from labelgen.run.freshness import check_collisions, check_out_dir, shard_name, shard_state
+from labelgen.run.executor import FrameProgress, get_executor
+from labelgen.run.freshness import check_out_dir, record_hashes, shard_state
+from labelgen.run.plan import assess, open_sequences
 from labelgen.run.job import RunContext, RunSummary, SequenceJob, SequenceResult, locked_result, log_redo
-from labelgen.run.split import check_shard, select_shard
+from labelgen.run.split import check_shard
 from teachers import registry
 
 log = logging.getLogger("labelgen")
@@ -29,9 +29,10 @@ log = logging.getLogger("labelgen")
 
 def run_options(options: RunOptions | None = None, **changes: Any) -> RunOptions:
     """``options`` (default: :class:`RunOptions`) with ``changes``; an unknown name is a ConfigError.
-    ``ray_address``, ``workers`` and ``gpus_per_worker`` go to ``options.ray``."""
+    ``ray_address``, ``workers``, ``gpus_per_worker``, ``cpus_per_worker`` and ``runtime_env`` go to
+    ``options.ray``."""
     options = options or RunOptions()
-    ray = {key: changes.pop(key) for key in ("workers", "gpus_per_worker") if key in changes}
+    ray = {key: changes.pop(key) for key in ("workers", "gpus_per_worker", "cpus_per_worker", "runtime_env") if key in changes}
     if "ray_address" in changes:
         ray["address"] = changes.pop("ray_address")
     unknown = sorted(set(changes) - RunOptions.names())
@@ -42,8 +43,8 @@ def run_options(options: RunOptions | None = None, **changes: Any) -> RunOptions
     return dataclasses.replace(options, **changes)
 
 
-def run_dataset(root: Path, out_dir: Path, config: RunConfig, options: RunOptions | None = None,
-                **changes: Any) -> RunSummary:
+def run_dataset(root: Path, out_dir: Path, config: RunConfig, options: RunOptions | None = None, *,
+                summary: RunSummary | None = None, **changes: Any) -> RunSummary:
     """Label every sequence under ``root`` into ``out_dir/<sequence folder>.h5``.
 
     ``config`` decides the shards' content; ``options`` (:class:`RunOptions`, or its fields as
@@ -56,11 +57,15 @@ def run_dataset(root: Path, out_dir: Path, config: RunConfig, options: RunOption
     a run that labels nothing at all is a ConfigError saying why unless ``allow_empty``. Each shard
     is decided and written under its lock (:mod:`labelgen.lock`). ``shard=(i, n)`` labels task
     ``i`` of ``n``'s share (:mod:`labelgen.run.split`); ``executor="ray"`` labels on Ray actors.
+    ``summary`` (optional) is filled as results come, so that a caller interrupted midway still
+    has what was done.
     """
     from tqdm.auto import tqdm
 
+    given = set(changes) | (set() if options is None else {
+        f.name for f in dataclasses.fields(RunOptions) if getattr(options, f.name) != getattr(RunOptions(), f.name)})
     options = run_options(options, **changes)
-    executor = get_executor(options)
+    executor = get_executor(options, given)
     depth_cls, depth_opts = registry.resolve(registry.DEPTH, config.depth)
     check_features(config.features, depth_cls.name, depth_cls.resolve(depth_opts).features)  # type: ignore[attr-defined]
     config.stored_features()  # the profile's feature rules, before anything runs
@@ -69,10 +74,14 @@ def run_dataset(root: Path, out_dir: Path, config: RunConfig, options: RunOption
         root, out_dir = Path(root).absolute(), Path(out_dir).absolute()
     out_dir = Path(out_dir)
     config_hash = config.config_hash()
-    summary = RunSummary()
-    seqs = _open_sequences(Path(root), out_dir, config, options, shard, summary)
+    summary = summary if summary is not None else RunSummary()
+    seqs = open_sequences(Path(root), out_dir, config, options, shard, summary)
     check_out_dir(out_dir)
     clean_up_dead_runs(out_dir)
+    stale = remove_unheld_locks(out_dir)
+    if stale:
+        log.info("removed %d lock file%s no run holds (left by a killed run) in %s", len(stale),
+                 "" if len(stale) == 1 else "s", out_dir)
     jobs = _decide(seqs, out_dir, config, config_hash, options, summary)
     for result in summary.results:
         if result.status == "skipped":
@@ -92,7 +101,9 @@ def run_dataset(root: Path, out_dir: Path, config: RunConfig, options: RunOption
     ctx = RunContext(out_dir, config, config_hash, options)
     total = sum(job.seq.num_frames for job in jobs)
     with tqdm(total=total, unit="frame", disable=not options.progress, dynamic_ncols=True) as bar:
-        summary.results += executor.run(ctx, jobs, bar)
+        first = len(summary.results)
+        done = executor.run(ctx, jobs, FrameProgress(bar, jobs), summary.results.append)  # as they come
+    summary.results[first:] = done  # in the jobs' order
     return summary
 
 
@@ -106,68 +117,52 @@ def check_features(features: tuple[str, ...], teacher: str, offered: Any) -> Non
         )
 
 
-def _open_sequences(root: Path, out_dir: Path, config: RunConfig, options: RunOptions,
-                    shard: tuple[int, int] | None, summary: RunSummary) -> list[Sequence]:
-    """The sequences of this run (this task's share), opened; those that do not open are failures."""
-    seqs: list[Sequence] = []
-    unopened: list[tuple[Path, LabelgenError]] = []
-    for path in discover(root, options.seqmap, list(options.sequences) if options.sequences else None):
-        try:
-            seqs.append(Sequence.open(path, config.box_filter, strict=options.strict))
-        except LabelgenError as exc:
-            if not options.keep_going:
-                raise
-            unopened.append((path, exc))
-    check_collisions([s for s in seqs if s.has_gt], out_dir)
-    if shard is not None:
-        seqs, unopened = select_shard(root, seqs, unopened, shard)
-    for path, exc in unopened:
-        log.error("%s", exc)
-        summary.results.append(SequenceResult(path.name, "failed", str(exc)))
-    return seqs
-
-
 def _decide(seqs: list[Sequence], out_dir: Path, config: RunConfig, config_hash: str, options: RunOptions,
             summary: RunSummary) -> list[SequenceJob]:
-    """What each sequence needs: skipped (the profile's rules, a current shard, another run's lock),
-    failed (its inputs cannot be fingerprinted), or a job."""
-    teachers = {
-        "depth": registry.resolve(registry.DEPTH, config.depth),
-        "segmenter": registry.resolve(registry.SEGMENTER, config.segmenter),
-    }
-    cache = fp.HashCache(out_dir / fp.CACHE_NAME)
+    """What each sequence needs (:func:`labelgen.run.plan.assess`): skipped (the profile's rules, a
+    current shard), locked (another run writes it), failed (its inputs cannot be fingerprinted),
+    a first --verify-images run's hashes recorded, or a job."""
     jobs: list[SequenceJob] = []
-    for seq in seqs:
-        for problem in seq.problems:
-            log.warning("%s", problem)
-        for note in seq.notes:
-            log.info("%s: %s", seq.name, note)
-        target = out_dir / shard_name(seq)
-        if target.exists() and not target.is_file():
-            raise ConfigError(f"{target}: is a folder (or another non-file) where the shard of {seq.path} goes; move it away")
-        reason = config.profile.skip_reason(seq)
-        if reason is not None:
-            summary.results.append(SequenceResult(seq.name, "skipped", reason))
-            continue
-        try:
-            fingerprint = fp.sequence_fingerprint(seq, teachers, cache, options.verify_images)
-        except OSError as exc:  # e.g. an image deleted or unreadable since the folder was listed
+    recorded = 0
+    for item in assess(seqs, out_dir, config, config_hash, options, summary):
+        seq, target, fingerprint, state = item.seq, item.target, item.fingerprint, item.state
+        if item.error is not None:
             if not options.keep_going:
-                raise
-            reason = f"cannot fingerprint the inputs: {exc}"
+                raise item.error
+            reason = f"cannot fingerprint the inputs: {item.error}"
             log.error("failed %s: %s", seq.name, reason)
             summary.results.append(SequenceResult(seq.name, "failed", reason))
-            continue
-        state = shard_state(target, config_hash, fingerprint, options.verify_images)
-        if state.current and not options.force:
+        elif state.record_hashes and not options.force and _record_hashes(target, fingerprint, config_hash):
+            recorded += 1
+            summary.results.append(SequenceResult(
+                seq.name, "skipped", "up to date; its image content hashes recorded (first --verify-images run)", target))
+        elif state.current and not options.force:
             summary.results.append(SequenceResult(seq.name, "skipped", state.reason, target))
-            continue
-        if not options.wait_for_locks and is_locked(target):
+        elif not options.wait_for_locks and is_locked(target):
             summary.results.append(locked_result(seq, target))
-            continue
-        jobs.append(SequenceJob(seq, fingerprint, state))
-    cache.save()
+        else:
+            jobs.append(SequenceJob(seq, fingerprint, state))
+    if recorded:
+        log.info("--verify-images: recorded the content hashes of %d shard(s) whose images' names, sizes and times "
+                 "are unchanged, instead of relabelling them", recorded)
     return jobs
+
+
+def _record_hashes(target: Path, fingerprint: dict, config_hash: str) -> bool:
+    """Write the content-hashed ``fingerprint`` into the shard ``target`` under its lock, if it is still
+    the shard that lacked them; False when another run holds it or it changed meanwhile."""
+    lock = ShardLock(target)
+    try:
+        lock.acquire()
+    except ShardLocked:
+        return False
+    try:
+        if not shard_state(target, config_hash, fingerprint, True).record_hashes:
+            return False
+        record_hashes(target, fingerprint)
+        return True
+    finally:
+        lock.release()
 
 
 def _nothing_to_label(summary: RunSummary, config: RunConfig) -> str:

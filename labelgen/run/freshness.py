@@ -33,6 +33,9 @@ class ShardState:
     current: bool
     reason: str = ""
     replaced: str = ""
+    #: Current but for the content hashes a first ``--verify-images`` run asks for, its images'
+    #: names, sizes and times unchanged: record them in the shard instead of relabelling it.
+    record_hashes: bool = False
 
 
 def _attr_text(value: object) -> str | None:
@@ -42,15 +45,16 @@ def _attr_text(value: object) -> str | None:
 
 
 def shard_state(
-    path: Path, config_hash: str, fingerprint: dict | None = None, verify_images: bool = False
+    path: Path, config_hash: str, fingerprint: dict | None = None, verify_images: bool = False,
+    cache: fp.HashCache | None = None,
 ) -> ShardState:
     """Is the shard under ``path`` current for ``config_hash`` and the input ``fingerprint``
     (:func:`labelgen.fingerprint.sequence_fingerprint`; None: compare the configuration only)?
 
     A shard is current only when it opens, has this labelgen's schema version, was written with
     the same configuration, records an input fingerprint equal to ``fingerprint`` and follows
-    its schema (``labelgen validate``); the reason otherwise is a phrase such as
-    "gt/gt.txt changed".
+    its schema (``labelgen validate``; skipped when ``cache`` knows it valid with its present
+    size, times and inode); the reason otherwise is a phrase such as "gt/gt.txt changed".
     """
     path = Path(path)
     if not path.exists():
@@ -77,14 +81,20 @@ def shard_state(
         if old is None:
             return ShardState(False, f"{path.name}: its input fingerprint is unreadable", "invalid")
         changes = fp.differences(old, fingerprint, verify_images)
+        if changes and verify_images and not fp.differences(old, fingerprint, False) and fp.lacks_content(old):
+            return ShardState(False, f"{path.name} records no content hashes yet (names, sizes and times unchanged)",
+                              record_hashes=True)
         if changes:
             return ShardState(False, "; ".join(changes), "inputs")
     from labelgen.shard.validate import validate_shard
 
-    errors = validate_shard(path)
-    if errors:
-        more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-        return ShardState(False, f"{path.name} does not follow its schema: {errors[0]}{more}", "invalid")
+    if cache is None or not cache.known_valid(path):
+        errors = validate_shard(path)
+        if errors:
+            more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+            return ShardState(False, f"{path.name} does not follow its schema: {errors[0]}{more}", "invalid")
+        if cache is not None:
+            cache.mark_valid(path)
     return ShardState(True, "shard is up to date (same configuration and inputs; --force redoes it)")
 
 
@@ -132,3 +142,60 @@ def check_collisions(seqs: list[Sequence], out_dir: Path) -> None:
                 f"sequences {other.path} and {seq.path} would both write {Path(out_dir) / name}; "
                 "label each split into its own --out (e.g. labelgen run ROOT/train --out OUT/train)"
             )
+
+
+# -- what a failed attempt leaves: a small record beside the shards ------------------------------
+
+
+def failure_path(shard: Path) -> Path:
+    """The failure record of a shard: ``.<name>.h5.failed.json`` beside it."""
+    shard = Path(shard)
+    return shard.with_name(f".{shard.name}.failed.json")
+
+
+def record_failure(shard: Path, reason: str, attempts: int = 1) -> None:
+    """Keep why the last attempt at ``shard`` failed (read by ``labelgen status``, for every task
+    of a job array); best effort: a record that cannot be written is only a lost note."""
+    import json
+    import socket
+    import time
+
+    from labelgen.atomic import atomic_write
+
+    record = {"reason": reason, "attempts": attempts, "host": socket.gethostname(), "pid": os.getpid(),
+              "time": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
+    try:
+        with atomic_write(failure_path(shard)) as partial:
+            partial.write_text(json.dumps(record))
+    except OSError:
+        pass
+
+
+def read_failure(shard: Path) -> dict | None:
+    """The failure record of ``shard`` (None: none, or unreadable)."""
+    import json
+
+    try:
+        record = json.loads(failure_path(shard).read_text())
+    except (OSError, ValueError):
+        return None
+    return record if isinstance(record, dict) and isinstance(record.get("reason"), str) else None
+
+
+def clear_failure(shard: Path) -> None:
+    failure_path(shard).unlink(missing_ok=True)
+
+
+def record_hashes(path: Path, fingerprint: dict) -> None:
+    """Write ``fingerprint`` (with content hashes) into the current shard ``path``: the first
+    ``--verify-images`` run over shards written without them (the caller holds the shard's lock).
+    The shard is copied, changed and renamed over itself: a stop midway leaves the old shard whole."""
+    import shutil
+
+    from labelgen.atomic import atomic_write
+    from labelgen.shard.hdf5 import open_hdf5
+
+    with atomic_write(path) as partial:
+        shutil.copyfile(path, partial)
+        with open_hdf5(partial, "r+") as f:
+            f.attrs[fp.ATTRIBUTE] = fp.encode(fingerprint)

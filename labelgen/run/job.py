@@ -19,7 +19,7 @@ from labelgen.lock import ShardLock, ShardLocked, describe_holder, lock_path
 from labelgen.mot import Sequence
 from labelgen.profiles.base import LabelTask
 from labelgen.run.config import RunConfig, RunOptions
-from labelgen.run.freshness import ShardState, shard_name, shard_state
+from labelgen.run.freshness import ShardState, clear_failure, record_failure, shard_name, shard_state
 from teachers import registry
 from teachers.base import DepthTeacher, Segmenter
 
@@ -29,7 +29,7 @@ log = logging.getLogger("labelgen")
 @dataclass
 class SequenceResult:
     name: str
-    status: str  # "done", "skipped", "failed"
+    status: str  # "done", "skipped" (nothing to do), "locked" (another run writes it), "failed"
     reason: str = ""
     path: Path | None = None
     frames: int = 0
@@ -177,6 +177,7 @@ def label_job(
             seq, depth_teacher, segmenter, ctx.config, target, ctx.config_hash, on_frame,
             options.decode_workers, fp.encode(fingerprint),
         )
+        clear_failure(target)
         result.replaced, result.reason = state.replaced, state.reason
         log.info(
             "done %s: %d frames, %d instances (%d flagged) in %.1fs",
@@ -190,6 +191,7 @@ def label_job(
         if not options.keep_going:
             raise
         log.error("failed %s: %s", seq.name, exc)
+        record_failure(target, str(exc))
         result = SequenceResult(seq.name, "failed", str(exc))
     finally:
         lock.release()
@@ -206,7 +208,7 @@ def log_redo(seq: Sequence, state: ShardState) -> None:
 def locked_result(seq: Sequence, target: Path, holder: str | None = None) -> SequenceResult:
     holder = holder or describe_holder(lock_path(target))
     return SequenceResult(
-        seq.name, "skipped",
+        seq.name, "locked",
         f"{target.name} is locked by {holder}: another labelgen run is writing it (--wait waits for it)",
         target,
     )

@@ -18,7 +18,9 @@ from __future__ import annotations
 import hashlib
 import heapq
 import logging
+import os
 from pathlib import Path
+from typing import Mapping
 
 from labelgen.errors import ConfigError, LabelgenError
 from labelgen.mot import Sequence
@@ -26,8 +28,8 @@ from labelgen.mot import Sequence
 log = logging.getLogger("labelgen")
 
 _SHARD_RULE = (
-    "--shard takes I/N with 0 <= I < N (0-based: --shard 0/N .. --shard N-1/N cover every sequence once; "
-    "with Slurm, --array=0-<N-1> and --shard $SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT)"
+    "--shard takes I/N with 0 <= I < N (0-based: --shard 0/N .. --shard N-1/N cover every sequence once), or "
+    "slurm in a Slurm array task (the task's place in its --array range, from SLURM_ARRAY_TASK_ID/MIN/MAX)"
 )
 
 
@@ -47,8 +49,37 @@ def check_shard(shard: tuple[int, int], text: str | None = None) -> tuple[int, i
     return index, count
 
 
+SLURM_VARIABLES = ("SLURM_ARRAY_TASK_ID", "SLURM_ARRAY_TASK_MIN", "SLURM_ARRAY_TASK_MAX", "SLURM_ARRAY_TASK_STEP")
+
+
+def slurm_shard(environ: Mapping[str, str] | None = None) -> tuple[int, int]:
+    """(I, N) of this Slurm array task, for any index range (``--array=1-8``, ``0-30:3``): task IDs
+    MIN, MIN + STEP, ... MAX are tasks 0 .. N-1. A ConfigError naming what is missing or wrong
+    outside a Slurm array (a ``%`` throttle does not change the IDs)."""
+    environ = os.environ if environ is None else environ
+    missing = [name for name in SLURM_VARIABLES[:3] if name not in environ]
+    if missing:
+        raise ConfigError(
+            f"--shard slurm: {', '.join(missing)} not set: not a Slurm array task (sbatch --array=...); "
+            "or give --shard I/N"
+        )
+    try:
+        task, low, high = (int(environ[name]) for name in SLURM_VARIABLES[:3])
+        step = int(environ.get("SLURM_ARRAY_TASK_STEP", "1") or 1)
+    except ValueError:
+        shown = ", ".join(f"{n}={environ.get(n)!r}" for n in SLURM_VARIABLES if n in environ)
+        raise ConfigError(f"--shard slurm: the Slurm array variables are not whole numbers ({shown})") from None
+    if step < 1 or high < low or not low <= task <= high or (task - low) % step:
+        raise ConfigError(
+            f"--shard slurm: task {task} is not one of {low}..{high} step {step} (SLURM_ARRAY_TASK_ID/MIN/MAX/STEP)"
+        )
+    return check_shard(((task - low) // step, (high - low) // step + 1), f"slurm (task {task} of {low}-{high}:{step})")
+
+
 def parse_shard(text: str) -> tuple[int, int]:
-    """``"I/N"`` -> (I, N), checked (:func:`check_shard`)."""
+    """``"I/N"`` -> (I, N), checked (:func:`check_shard`); ``"slurm"``: :func:`slurm_shard`."""
+    if str(text).strip().lower() == "slurm":
+        return slurm_shard()
     parts = str(text).strip().split("/")
     if len(parts) != 2:
         raise ConfigError(f"--shard {text}: {_SHARD_RULE}")

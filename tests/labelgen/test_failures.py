@@ -9,11 +9,13 @@ leaked file would go unseen in-process.
 from __future__ import annotations
 
 import errno
+import json
 import os
 import random
 import resource
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -395,13 +397,19 @@ def test_a_stop_signal_removes_the_temp_file_and_exits_128_plus_signal(name, two
     """The signal comes once the first shard's temp file exists and its first frame is segmented:
     mid-shard, with >= 15 x 0.1 s of sleeping left in it, so no machine finishes it first."""
     out = tmp_path / "out"
-    proc, stderr, sent_at, done = _kill_while_writing(two_sequence_root, out, getattr(signal, name), 1, _slow(0.1))
+    summary = tmp_path / "run.json"
+    proc, stderr, sent_at, done = _kill_while_writing(two_sequence_root, out, getattr(signal, name), 1,
+                                                      [*_slow(0.1), "--summary-json", str(summary)])
     assert sent_at is not None, "the run ended before the signal"
     assert 1 <= done < FRAMES and list(out.glob("*.h5")) == [], f"the signal did not land mid-shard ({done} frames)"
     assert proc.returncode == STOPS[name], stderr
     assert f"interrupted by {name}" in stderr and "Traceback" not in stderr and "Aborted" not in stderr
     assert _partials(out) == []
     _assert_no_half_written_shard(out)
+    # The summary is written on the way out too, marked as interrupted, with where it ran.
+    record = json.loads(summary.read_text())
+    assert record["interrupted"] is True and record["pid"] == proc.pid and record["host"] == socket.gethostname()
+    assert record["task"] is None and not [r for r in record["results"] if r["status"] == "done"]
 
 
 def _tables(out: Path) -> dict[str, dict[str, np.ndarray]]:

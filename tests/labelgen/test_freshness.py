@@ -85,8 +85,9 @@ def test_unchanged_inputs_are_skipped(data, tmp_path, labelled):
     assert recorded["images"]["count"] == 10 and recorded["images"]["dir"] == "img1"
     assert recorded["teachers"]["depth"]["inputs"]["dir"]["path"] == "depth"
     assert validate_shard(shard) == []
-    # Nothing but the shard is left in the output folder (no lock, probe or cache file).
-    assert sorted(p.name for p in out.iterdir()) == ["DEMO-01.h5"]
+    # Nothing but the shard is left in the output folder (no lock or probe file), and the cache
+    # that remembers it was validated (so the next rerun does not read its tables again).
+    assert sorted(p.name for p in out.iterdir()) == [fp.CACHE_NAME, "DEMO-01.h5"]
 
 
 def test_edited_gt_is_redone_and_the_log_says_gt_changed(data, tmp_path, labelled, caplog):
@@ -343,7 +344,7 @@ def test_a_shard_locked_by_another_process_is_skipped_naming_it(data, tmp_path, 
     proc = _hold_in_subprocess(out / "DEMO-01.h5", 60)
     try:
         result = _only(labelled(data, out))
-        assert result.status == "skipped"
+        assert result.status == "locked"
         assert f"DEMO-01.h5 is locked by pid {proc.pid} on host {socket.gethostname()} since " in result.reason
         assert "--wait" in result.reason
         assert not (out / "DEMO-01.h5").exists()
@@ -425,6 +426,11 @@ def test_concurrent_runs_write_every_shard_once(tmp_path):
         assert all(r["status"] == "skipped" and "up to date" in r["reason"] for r in mine if r["status"] != "done")
         assert validate_shard(out / f"{name}.h5") == []
     assert _leftovers(out) == []
+    status = subprocess.run([sys.executable, "-m", "labelgen", "status", str(tmp_path / "data"), "--out", str(out),
+                             "--depth", "file", "--segmenter", "box", "--window", "4", "--stride", "2", "--json"],
+                            capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert status.returncode == 0, status.stdout + status.stderr
+    assert json.loads(status.stdout)["totals"]["done"] == len(names)
 
 
 @pytest.mark.slow  # two `labelgen run` processes (about 15 s on 2 cores)
@@ -446,8 +452,8 @@ def test_concurrent_runs_with_two_configs_leave_whole_shards_and_say_what_they_r
         for proc in procs:
             proc.kill()
     for proc, output in zip(procs, outputs):
-        assert proc.returncode == 0, output
-        assert f"SEQ-0: SEQ-0.h5 is locked by pid {os.getpid()} on host {socket.gethostname()} since" in output
+        assert proc.returncode == 4, output  # EXIT_LOCKED: a shard was left to its other writer
+        assert f"locked   SEQ-0: SEQ-0.h5 is locked by pid {os.getpid()} on host {socket.gethostname()} since" in output
     assert not (out / "SEQ-0.h5").exists()
     written = {}
     for name in names[1:]:
@@ -472,3 +478,70 @@ def test_concurrent_runs_with_two_configs_leave_whole_shards_and_say_what_they_r
     for name in names:
         with h5py.File(out / f"{name}.h5") as f:
             assert f.attrs["config_hash"] == hashes[1]
+
+
+def test_the_first_verify_images_run_records_content_hashes_instead_of_relabelling(data, tmp_path, labelled, caplog):
+    """Shards written without --verify-images hold no content hashes: the first run with it hashes
+    the images and writes the hashes into the shard (names, sizes and times unchanged), labels
+    nothing, and says so; from then on the contents decide."""
+    out = tmp_path / "out"
+    assert _only(labelled(data, out)).status == "done"
+    shard = out / "DEMO-01.h5"
+    with h5py.File(shard) as f:
+        labels_before = f["instances/depth"][()]
+        assert "content" not in json.loads(f.attrs[fp.ATTRIBUTE])["images"]
+    inode = shard.stat().st_ino
+    result = _only(labelled(data, out, verify_images=True))
+    assert result.status == "skipped" and "recorded the content hashes of 1 shard(s)" in caplog.text
+    assert shard.stat().st_ino != inode  # replaced whole (copy, change, rename), never edited in place
+    assert validate_shard(shard) == [] and sorted(p.name for p in out.iterdir() if p.suffix == ".partial") == []
+    with h5py.File(shard) as f:
+        assert np.array_equal(f["instances/depth"][()], labels_before, equal_nan=True)
+        assert json.loads(f.attrs[fp.ATTRIBUTE])["images"]["content"]
+    assert _only(labelled(data, out, verify_images=True)).status == "skipped"
+    assert "recorded the content hashes" not in caplog.text
+    image = data / "train" / "DEMO-01" / "img1" / "000004.jpg"
+    stat = image.stat()
+    raw = bytearray(image.read_bytes())
+    raw[-3] ^= 0x01
+    image.write_bytes(bytes(raw))
+    os.utime(image, ns=(stat.st_atime_ns, stat.st_mtime_ns))  # only the recorded hash can tell
+    result = _only(labelled(data, out, verify_images=True))
+    assert result.status == "done" and "image contents changed in img1/" in caplog.text
+
+
+def test_a_lock_file_nobody_holds_is_removed_even_when_its_shard_is_skipped(data, tmp_path, labelled, caplog):
+    """A killed run's .X.h5.lock outlives it when the next run skips X (current) without taking its lock:
+    the run removes every lock file no process holds, and keeps those that are held."""
+    out = tmp_path / "out"
+    assert _only(labelled(data, out)).status == "done"
+    left = lock_path(out / "DEMO-01.h5")
+    left.write_text("pid 999999 on host gone since 2026-01-01\n")  # what a SIGKILLed run leaves
+    held = ShardLock(out / "OTHER.h5")
+    held.acquire()  # a live run writing another shard of this folder
+    try:
+        assert _only(labelled(data, out)).status == "skipped"
+        assert not left.exists() and lock_path(out / "OTHER.h5").exists()
+        assert "removed 1 lock file no run holds" in caplog.text, caplog.text
+    finally:
+        held.release()
+    assert not lock_path(out / "OTHER.h5").exists()
+
+
+def test_a_shard_validated_once_is_not_read_again_until_it_changes(data, tmp_path, labelled, caplog, monkeypatch):
+    """A rerun validates each current shard once and remembers it by its size, times and inode
+    (the output folder's hash cache); a shard edited in place has a new stamp and is validated again."""
+    import labelgen.shard.validate as validate_module
+
+    calls = []
+    real = validate_module.validate_shard
+    monkeypatch.setattr(validate_module, "validate_shard", lambda path, deep=False: calls.append(path) or real(path, deep))
+    out = tmp_path / "out"
+    assert _only(labelled(data, out)).status == "done"
+    calls.clear()
+    assert _only(labelled(data, out)).status == "skipped" and len(calls) == 1
+    assert _only(labelled(data, out)).status == "skipped" and len(calls) == 1  # known valid: not read again
+    with h5py.File(out / "DEMO-01.h5", "a") as f:  # damaged in place
+        del f["instances/depth"]
+    result = _only(labelled(data, out))
+    assert result.status == "done" and len(calls) > 1 and "does not follow its schema" in caplog.text
