@@ -77,13 +77,17 @@ def config_options(fn: Callable) -> Callable:
                      type=click.Choice(COMPRESSIONS), help="HDF5 compression of --save-depth maps (gzip and lzf need no plugin)."),
         click.option("--feature-compression", default=_default(RunConfig, "feature_compression"), show_default=True,
                      type=click.Choice(COMPRESSIONS),
-                     help="HDF5 compression of feature maps (float16 features barely compress; gzip reads ~10x slower)."),
+                     help="HDF5 compression of feature maps (gzip: level 1, lossless; with int8-token it brings loss-ready "
+                          "maps to about a third of float16's bytes; writing costs about 25 ms per MB of float16)."),
         click.option("--feature-dtype", default=_default(RunConfig, "feature_dtype"), show_default=True,
                      type=click.Choice(FEATURE_DTYPES),
                      help="Storage type of feature maps; readers decode every one to float32 (schemas/shard_v2.md, 'Feature "
                           "encodings'). float32: exact teacher output, twice the bytes; bfloat16: float32's range, 2^-8 relative "
                           "error, in a uint16 dataset; int8: half of float16's bytes, symmetric per (frame, channel) with a float32 "
-                          "scale beside the data (per-token cosine to float32 >= 0.9999 on VDA-S maps)."),
+                          "scale beside the data (per-token cosine to float32 >= 0.9999 on VDA-S maps); int8-token: int8 with a "
+                          "float32 scale per (frame, channel) and a float16 step per (frame, position), a fixed error per token "
+                          "whatever outlier channels or high-norm tokens the maps have; with --feature-compression gzip 0.34x "
+                          "float16's bytes, the alignment loss within 1e-3 (benchmarks/bench_feature_bytes.py)."),
         click.option("--profile", default="default", show_default=True, type=click.Choice(profile_names()),
                      help="Whose conventions the supervision follows. default: labelgen's B/S windows stitched into one depth "
                           "per frame, official VDA preprocessing, masks cut to their box. deptr-mot: exactly what the DepTR-MOT "

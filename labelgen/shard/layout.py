@@ -21,7 +21,7 @@ import h5py
 import numpy as np
 
 from labelgen.errors import ConfigError
-from labelgen.shard.encoding import FEATURE_ENCODING_DTYPES, feature_scale_path
+from labelgen.shard.encoding import ENCODING_SIDES, FEATURE_ENCODING_DTYPES, SIDES, feature_scale_path, side_path
 from labelgen.profiles.registry import profile_names, profile_schema
 from schemas import GENERIC_PROFILE, load_schema
 
@@ -327,7 +327,7 @@ def profile_parts(schema: dict) -> dict[str, tuple[str, ...]]:
 
 def feature_groups(f: h5py.File, suffix: str = "") -> list[str]:
     """The groups present among ``features`` and ``trainer/<input>/features|aligned`` with
-    ``suffix`` appended: "" the feature maps, "_scale" their int8 scales."""
+    ``suffix`` appended: "" the feature maps, "_scale" / "_step" their encodings' side datasets."""
     found = [f"features{suffix}"] if isinstance(f.get(f"features{suffix}"), h5py.Group) else []
     trainer = f.get("trainer")
     if isinstance(trainer, h5py.Group):
@@ -340,9 +340,10 @@ def feature_groups(f: h5py.File, suffix: str = "") -> list[str]:
 
 def _structure_feature_encodings(f: h5py.File, errors: list[str]) -> None:
     """Every feature map's ``encoding`` agrees with its dtype (uint16 and int8 need one); every
-    int8 map names its scale dataset ``/<group>_scale/<name>``, which is float32 (F, c) with the
-    map's F and c; every scale dataset belongs to an int8 map."""
-    expected_scales: set[str] = set()
+    map of an encoding with side datasets (int8: scale; int8-token: scale and step) names each
+    ``/<group><suffix>/<name>`` by its attribute, of the side's dtype and shape (F, c) or (F, h, w)
+    with the map's F, c, h, w; every side dataset belongs to a map that needs it."""
+    expected: set[str] = set()
     for group in feature_groups(f):
         for name, ds in f[group].items():
             full = f"{group}/{name}"
@@ -352,7 +353,8 @@ def _structure_feature_encodings(f: h5py.File, errors: list[str]) -> None:
             stored = str(ds.dtype)
             if encoding is None:
                 if stored not in ("float16", "float32"):
-                    errors.append(f"{full}: dtype {stored} needs an encoding attribute (bfloat16 for uint16, int8 for int8)")
+                    errors.append(f"{full}: dtype {stored} needs an encoding attribute (bfloat16 for uint16, int8 or "
+                                  "int8-token for int8)")
                     continue
                 encoding = stored
             if encoding not in FEATURE_ENCODING_DTYPES:
@@ -360,46 +362,55 @@ def _structure_feature_encodings(f: h5py.File, errors: list[str]) -> None:
             if FEATURE_ENCODING_DTYPES[encoding] != stored:
                 errors.append(f"{full}: encoding {encoding} is stored as {FEATURE_ENCODING_DTYPES[encoding]}, got dtype {stored}")
                 continue
-            if encoding != "int8":
-                continue
-            want = feature_scale_path(full)
-            expected_scales.add(want)
-            scale_attr = decode_attr(ds.attrs.get("scale"))
-            if scale_attr is None:
-                errors.append(f"{full}: an int8 map needs a scale attribute (/{want})")
-            elif not isinstance(scale_attr, str) or scale_attr.lstrip("/") != want:
-                errors.append(f"{full}: attribute scale must be /{want}, got {scale_attr!r:.60}")
-            if want not in f:
-                errors.append(f"{full}: its scale dataset {want} is missing")
-                continue
-            scale = f[want]
-            if not isinstance(scale, h5py.Dataset):
-                errors.append(f"{want}: expected a dataset, got a group")
-            elif scale.dtype != np.float32:
-                errors.append(f"{want}: expected dtype float32, got {scale.dtype}")
-            elif scale.shape != ds.shape[:2]:
-                errors.append(f"{want}: expected shape {ds.shape[:2]} (F, c) of {full}, got {scale.shape}")
-    for group in feature_groups(f, "_scale"):
-        for name in f[group]:
-            if f"{group}/{name}" not in expected_scales:
-                errors.append(f"{group}/{name}: a scale dataset without an int8 map {group.removesuffix('_scale')}/{name}")
+            for side in ENCODING_SIDES.get(encoding, ()):
+                want = side_path(full, side)
+                expected.add(want)
+                _check_side(f, ds, full, encoding, side, want, errors)
+    for side in SIDES:
+        for group in feature_groups(f, side.suffix):
+            for name in f[group]:
+                if f"{group}/{name}" not in expected:
+                    errors.append(f"{group}/{name}: a {side.attr} dataset without a map {group.removesuffix(side.suffix)}/{name} "
+                                  f"that needs it")
+
+
+def _check_side(f: h5py.File, ds: h5py.Dataset, full: str, encoding: str, side: Any, want: str, errors: list[str]) -> None:
+    attr = decode_attr(ds.attrs.get(side.attr))
+    if attr is None:
+        errors.append(f"{full}: an {encoding} map needs a {side.attr} attribute (/{want})")
+    elif not isinstance(attr, str) or attr.lstrip("/") != want:
+        errors.append(f"{full}: attribute {side.attr} must be /{want}, got {attr!r:.60}")
+    if want not in f:
+        errors.append(f"{full}: its {side.attr} dataset {want} is missing")
+        return
+    values = f[want]
+    shape = side.shape(ds.shape)
+    if not isinstance(values, h5py.Dataset):
+        errors.append(f"{want}: expected a dataset, got a group")
+    elif values.dtype != side.dtype:
+        errors.append(f"{want}: expected dtype {side.dtype}, got {values.dtype}")
+    elif values.shape != shape:
+        errors.append(f"{want}: expected shape {shape} ({'F, c' if side.over == 'channels' else 'F, h, w'}) of {full}, "
+                      f"got {values.shape}")
 
 
 def check_feature_scales(f: h5py.File) -> list[str]:
-    """The int8 scales (small: F x c float32 per map) are finite and > 0 (structure checked their layout)."""
+    """The int8 scales and int8-token steps (small: one value per frame and channel or position)
+    are finite and > 0 (structure checked their layout)."""
     errors: list[str] = []
-    for group in feature_groups(f, "_scale"):
-        for name in f[group]:
-            values = read_or_report(f, f"{group}/{name}", errors)
-            if values is None:
-                continue
-            bad = ~(np.isfinite(values) & (values > 0))
-            if bad.any():
-                rows = np.flatnonzero(bad.any(axis=1)) if values.ndim == 2 else np.zeros(1, int)
-                errors.append(
-                    f"{group}/{name}: {int(bad.sum())} int8 scales are not finite and > 0 "
-                    f"(frame rows {', '.join(str(r) for r in rows[:5])}{' ...' if rows.size > 5 else ''})"
-                )
+    for side in SIDES:
+        for group in feature_groups(f, side.suffix):
+            for name in f[group]:
+                values = read_or_report(f, f"{group}/{name}", errors)
+                if values is None:
+                    continue
+                bad = ~(np.isfinite(values) & (values > 0))
+                if bad.any():
+                    rows = np.flatnonzero(bad.reshape(bad.shape[0], -1).any(axis=1)) if values.ndim >= 2 else np.zeros(1, int)
+                    errors.append(
+                        f"{group}/{name}: {int(bad.sum())} of its {side.attr}s are not finite and > 0 "
+                        f"(frame rows {', '.join(str(r) for r in rows[:5])}{' ...' if rows.size > 5 else ''})"
+                    )
     return errors
 
 

@@ -10,7 +10,7 @@ import h5py
 import numpy as np
 
 from labelgen.errors import ConfigError
-from labelgen.shard.encoding import FEATURE_DTYPES, FEATURE_STORAGE, encode_feature, feature_scale_path
+from labelgen.shard.encoding import ENCODING_SIDES, FEATURE_DTYPES, FEATURE_STORAGE, encode_feature, side_path
 
 # The HDF5 compressions a shard's depth and feature maps may use (both ship with h5py: no plugin
 # needed), with their h5py dataset options. The one list of names: RunConfig and the CLI's
@@ -66,26 +66,28 @@ def strings(values: list[str]) -> tuple[np.ndarray, Any]:
 def feature_dataset(parent: h5py.Group | h5py.File, key: str, num_frames: int, shape: tuple[int, ...],
                      compression: dict[str, Any], encoding: str) -> h5py.Dataset:
     """Feature dataset ``key`` (num_frames, *shape) of ``encoding``, one frame per chunk, with its
-    ``encoding`` attribute; for int8 also its (num_frames, C) float32 scale dataset (one frame
-    per chunk, named by the data's ``scale`` attribute, an absolute path)."""
+    ``encoding`` attribute, and the side datasets the encoding needs (int8: the (num_frames, C)
+    float32 scales; int8-token: those and the (num_frames, h, w) float16 steps), one frame per
+    chunk, each named by an attribute of the data (an absolute path)."""
     ds = parent.create_dataset(key, (num_frames, *shape), FEATURE_STORAGE[encoding], chunks=(1, *shape),
                                **compression, **CHECKSUM)
     ds.attrs["encoding"] = encoding
-    if encoding == "int8":
-        # <group>_scale/<name> beside the data's group: features/layer_2 -> features_scale/layer_2,
-        # trainer/native/aligned/layer_2 -> trainer/native/aligned_scale/layer_2
-        scale = parent.create_dataset(feature_scale_path(key), (num_frames, shape[0]), np.float32, chunks=(1, shape[0]),
-                                      **CHECKSUM)
-        ds.attrs["scale"] = scale.name
+    for side in ENCODING_SIDES.get(encoding, ()):
+        # <group><suffix>/<name> beside the data's group: features/layer_2 -> features_scale/layer_2,
+        # trainer/native/aligned/layer_2 -> trainer/native/aligned_step/layer_2
+        rows = side.shape((num_frames, *shape))
+        values = parent.create_dataset(side_path(key, side), rows, side.dtype, chunks=(1, *rows[1:]),
+                                       **compression, **CHECKSUM)
+        ds.attrs[side.attr] = values.name
     return ds
 
 
 def write_feature(ds: h5py.Dataset, row: int, data: np.ndarray, encoding: str, where: str) -> None:
-    """Frame ``row`` of feature dataset ``ds`` (and of its scales for int8)."""
+    """Frame ``row`` of feature dataset ``ds`` (and of its side datasets)."""
     try:
-        stored, scale = encode_feature(data, encoding)
+        stored, sides = encode_feature(data, encoding)
     except ValueError as exc:
         raise ValueError(f"{where} of frame row {row}: {exc}") from None
     ds[row] = stored
-    if scale is not None:
-        ds.file[ds.attrs["scale"]][row] = scale
+    for attr, values in sides.items():
+        ds.file[ds.attrs[attr]][row] = values

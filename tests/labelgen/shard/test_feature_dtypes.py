@@ -29,7 +29,7 @@ from labelgen.mot.boxes import Boxes
 from labelgen.shard.encoding import bfloat16_to_float32
 from labelgen.shard.reader import decode_feature, open_shard
 from labelgen.shard.validate import deep_errors, validate_shard
-from labelgen.shard.encoding import FEATURE_DTYPES, bfloat16_bits, int8_quantise
+from labelgen.shard.encoding import FEATURE_DTYPES, TOKEN_STEP, bfloat16_bits, int8_quantise
 from labelgen.shard.writer import ShardWriter
 from teachers.base import DepthKind
 
@@ -69,6 +69,18 @@ def assert_within_encoding(dtype: str, decoded: np.ndarray, reference: np.ndarra
         np.testing.assert_array_equal(decoded, reference.astype(np.float16).astype(np.float32))
     elif dtype == "bfloat16":
         assert np.all(np.abs(decoded - reference) <= 2.0**-8 * np.abs(reference))
+    elif dtype == "int8-token":
+        frames = reference.reshape(-1, *reference.shape[-3:])
+        # the documented bound, from the documented scale (channel RMS) and step (float16), per frame
+        bound = []
+        for frame in frames:
+            rms = np.sqrt(np.mean(frame.astype(np.float64) ** 2, axis=(1, 2)))
+            scale = np.where(rms > 0, rms, 1)
+            y = frame / scale[:, None, None]
+            step = np.maximum(TOKEN_STEP * np.sqrt(np.mean(y**2, axis=0)), np.abs(y).max(axis=0) / 127)
+            bound.append(scale[:, None, None] * step[None] / 2 * (1 + 2.0**-10) + 1e-7 * np.abs(frame))
+        assert np.all(np.abs(decoded - reference) <= np.stack(bound).reshape(reference.shape))
+        assert token_cosine(decoded, reference).min() >= MIN_COSINE
     else:
         frames = reference.reshape(-1, *reference.shape[-3:])
         scale = np.abs(frames).reshape(*frames.shape[:2], -1).max(-1) / 127  # (frames, C)
@@ -197,14 +209,22 @@ def test_each_dtype_round_trips_through_the_writer_and_every_reader(dtype, parit
 @pytest.mark.parametrize("dtype", FEATURE_DTYPES)
 def test_the_stored_layout_of_each_dtype(dtype, parity_maps, aligned_maps, tmp_path):
     path = write_shard(tmp_path / f"{dtype}.h5", dtype, parity_maps, aligned_maps)
-    stored = {"float16": np.float16, "float32": np.float32, "bfloat16": np.uint16, "int8": np.int8}[dtype]
+    stored = {"float16": np.float16, "float32": np.float32, "bfloat16": np.uint16, "int8": np.int8, "int8-token": np.int8}[dtype]
     with h5py.File(path) as f:
         for group in ("features", "trainer/native/features", "trainer/native/aligned"):
             for name in LAYERS:
                 ds = f[f"{group}/{name}"]
                 assert ds.dtype == stored and ds.attrs["encoding"] == dtype and ds.fletcher32
                 assert ds.chunks == (1, *ds.shape[1:])
-                if dtype == "int8":
+                if dtype == "int8-token":
+                    scale, step = f[ds.attrs["scale"]], f[ds.attrs["step"]]
+                    assert ds.attrs["step"] == f"/{group}_step/{name}" and ds.attrs["scale"] == f"/{group}_scale/{name}"
+                    assert step.dtype == np.float16 and step.shape == (ds.shape[0], *ds.shape[2:]) and step.fletcher32
+                    assert step.chunks == (1, *ds.shape[2:]) and scale.shape == ds.shape[:2]
+                    # what schemas/shard_v2.md tells a plain h5py user to do
+                    plain = (ds[1].astype(np.float32) * scale[1][:, None, None]) * step[1].astype(np.float32)[None]
+                    np.testing.assert_array_equal(plain, decode_feature(f, f"{group}/{name}", 1))
+                elif dtype == "int8":
                     scale = f[ds.attrs["scale"]]
                     assert ds.attrs["scale"] == f"/{group}_scale/{name}"
                     assert scale.dtype == np.float32 and scale.shape == ds.shape[:2] and scale.fletcher32
@@ -215,8 +235,11 @@ def test_the_stored_layout_of_each_dtype(dtype, parity_maps, aligned_maps, tmp_p
                 else:
                     assert "scale" not in ds.attrs
         has_scales = {g for g in ("features_scale", "trainer/native/features_scale", "trainer/native/aligned_scale") if g in f}
-        assert has_scales == (set() if dtype != "int8" else {"features_scale", "trainer/native/features_scale",
-                                                                 "trainer/native/aligned_scale"})
+        assert has_scales == (set() if not dtype.startswith("int8") else {"features_scale", "trainer/native/features_scale",
+                                                                          "trainer/native/aligned_scale"})
+        has_steps = {g for g in ("features_step", "trainer/native/features_step", "trainer/native/aligned_step") if g in f}
+        assert has_steps == (set() if dtype != "int8-token" else {"features_step", "trainer/native/features_step",
+                                                                  "trainer/native/aligned_step"})
     with open_shard(path) as shard:
         assert shard.feature_names == list(LAYERS)
         assert shard.trainer("native").feature_names("aligned") == list(LAYERS)
@@ -287,6 +310,33 @@ def test_cli_int8_deptr_mot_matches_the_float32_shard(int8_deptr_shard, deptr_pa
         assert token_cosine(sample["features"][name].numpy(), parity_maps[name]).min() >= MIN_COSINE
 
 
+def test_cli_int8_token_deptr_mot_keeps_the_alignment_loss(parity_root, vda_checkpoint, deptr_parity_shard, tmp_path):
+    """labelgen run --profile deptr-mot --feature-dtype int8-token --feature-compression gzip: a valid
+    shard, about a third of the float32 shard's loss-ready bytes over 4 (float16 would be half), and the
+    trainer's alignment loss against detector maps close to the teacher within 1e-3 relative."""
+    from labelgen.alignment import cosine_alignment_loss, resample_channels
+
+    _run(parity_root, tmp_path, f"vda:checkpoint={vda_checkpoint}", "--profile", "deptr-mot", "--trainer-input",
+         "native", "--feature-format", "loss-ready", "--feature-dtype", "int8-token", "--feature-compression", "gzip")
+    path = tmp_path / f"{deptr_fixture.NAME}.h5"
+    assert validate_shard(path, deep=True) == []
+    rng = np.random.default_rng(0)
+    with open_shard(path) as lean, open_shard(deptr_parity_shard) as full:
+        stored = sum(lean.h5[g][n].id.get_storage_size() for g in ("trainer/native/aligned", "trainer/native/aligned_scale",
+                                                                  "trainer/native/aligned_step") for n in LAYERS)
+        float16 = sum(full.h5[f"trainer/native/aligned/{n}"].size * 2 for n in LAYERS)
+        assert stored < 0.45 * float16, stored / float16  # small maps here (270x480): the scales weigh more
+        teacher = [torch.from_numpy(np.stack([full.trainer("native").feature(n, r) for r in range(full.num_frames)]))
+                   for n in LAYERS]
+        decoded = [torch.from_numpy(np.stack([lean.trainer("native").feature(n, r) for r in range(lean.num_frames)]))
+                   for n in LAYERS]
+    spread = [resample_channels(t, 256) for t in teacher]
+    detector = [s + 0.5 * s.pow(2).mean(1, keepdim=True).sqrt() * torch.from_numpy(rng.standard_normal(s.shape).astype(np.float32))
+                for s in spread]
+    exact, lossy = float(cosine_alignment_loss(detector, teacher)), float(cosine_alignment_loss(detector, decoded))
+    assert 0.02 < exact < 0.5 and abs(lossy - exact) / exact < 1e-3, (exact, lossy)
+
+
 def test_cli_default_profile_features_in_every_dtype(parity_root, vda_checkpoint, tmp_path):
     outs = {}
     depth = f"vda:checkpoint={vda_checkpoint},input_size=126"  # a small network input: seconds on a CPU
@@ -313,6 +363,85 @@ def _copy(src: Path, tmp_path: Path) -> Path:
     dst = tmp_path / src.name
     shutil.copy(src, dst)
     return dst
+
+
+def test_int8_token_keeps_every_token_precise_where_int8_loses_some():
+    """A high-norm token coarsens every other token of its frame under int8 (one scale per channel
+    over the whole frame); int8-token's per-token step keeps each token's error near
+    TOKEN_STEP / sqrt(12) of its RMS, and so does it, in channel-normalised units (each channel
+    divided by its scale), with an outlier channel."""
+    from labelgen.shard.encoding import int8_token_quantise
+
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((48, 20, 30)).astype(np.float32)
+    high_norm = x.copy()
+    high_norm[:, 4, 7] *= 30  # one token 30x the others
+    outlier = x.copy()
+    outlier[5] *= 50  # one channel 50x the others
+    for case in (x, high_norm, outlier):
+        q, scale, step = int8_token_quantise(case)
+        assert q.dtype == np.int8 and scale.dtype == np.float32 and step.dtype == np.float16
+        assert scale.shape == (48,) and step.shape == (20, 30) and np.abs(q).max() <= 127
+        decoded = (q.astype(np.float32) * scale[:, None, None]) * step.astype(np.float32)[None]
+        units = scale[:, None, None]
+        rel = np.linalg.norm((decoded - case) / units, axis=0) / np.linalg.norm(case / units, axis=0)  # per token
+        assert rel.max() < TOKEN_STEP / 2 and np.median(rel) < TOKEN_STEP / 3, (rel.max(), np.median(rel))
+    q8, s8 = int8_quantise(high_norm)
+    rel8 = np.linalg.norm(q8 * s8[:, None, None] - high_norm, axis=0) / np.linalg.norm(high_norm, axis=0)
+    assert np.median(rel8) > TOKEN_STEP  # int8: the other tokens lost their precision to the peak
+
+
+def test_int8_token_edge_cases():
+    from labelgen.shard.encoding import int8_token_quantise
+
+    x = np.zeros((3, 2, 2), np.float32)
+    x[0, 0, 0] = 1e-30  # a token far below float16's range: its step stays a normal float16
+    x[1, 1, 1] = 5.0
+    q, scale, step = int8_token_quantise(x)
+    assert np.all(np.isfinite(step.astype(np.float32))) and np.all(step.astype(np.float32) > 0)
+    assert scale[2] == 1.0 and step[0, 1] == 1.0 and np.all(q[:, 0, 1] == 0)  # an all-zero channel and token
+    decoded = (q.astype(np.float32) * scale[:, None, None]) * step.astype(np.float32)[None]
+    assert decoded[1, 1, 1] == pytest.approx(5.0, rel=TOKEN_STEP)
+    with pytest.raises(ValueError, match="non-finite"):
+        int8_token_quantise(np.full((1, 2, 2), np.inf, np.float32))
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda f: f.__delitem__("features_step/layer_3"), "features/layer_3: its step dataset features_step/layer_3 is missing"),
+        (lambda f: f["features/layer_3"].attrs.__delitem__("step"),
+         "features/layer_3: an int8-token map needs a step attribute (/features_step/layer_3)"),
+        (lambda f: _recreate(f, "features_step/layer_3", f["features_step/layer_3"][()].astype(np.float32)),
+         "features_step/layer_3: expected dtype float16, got float32"),
+        (lambda f: _recreate(f, "features_step/layer_3", f["features_step/layer_3"][:, :-1]),
+         "features_step/layer_3: expected shape"),
+        (lambda f: f["features/layer_3"].attrs.__setitem__("encoding", "int8"),
+         "features_step/layer_3: a step dataset without a map features/layer_3 that needs it"),
+    ],
+)
+def test_open_and_validate_reject_a_broken_step_layout(parity_maps, aligned_maps, tmp_path, edit, message):
+    path = write_shard(tmp_path / "token.h5", "int8-token", parity_maps, aligned_maps)
+    open_shard(path).close()  # (a hand-made shard: no provenance attributes, so no full validate)
+    with h5py.File(path, "r+") as f:
+        edit(f)
+    with pytest.raises(ShardError, match="not a valid shard") as err:
+        open_shard(path)
+    assert message in str(err.value), str(err.value)
+
+
+def test_steps_that_are_not_finite_and_positive_fail_validate_and_the_read(parity_maps, aligned_maps, tmp_path):
+    path = write_shard(tmp_path / "token.h5", "int8-token", parity_maps, aligned_maps)
+    from labelgen.shard.layout import check_feature_scales
+
+    with h5py.File(path, "r+") as f:
+        f["trainer/native/aligned_step/layer_2"][1, 2, 3] = 0
+        assert check_feature_scales(f) == [
+            "trainer/native/aligned_step/layer_2: 1 of its steps are not finite and > 0 (frame rows 1)"]
+    with open_shard(path) as shard:
+        shard.trainer("native").feature("layer_2", 0)
+        with pytest.raises(ShardError, match=r"the steps of trainer/native/aligned/layer_2\) must be finite and > 0"):
+            shard.trainer("native").feature("layer_2", 1)
 
 
 def test_validate_accepts_a_valid_int8_shard(int8_deptr_shard):
@@ -342,7 +471,7 @@ def _recreate(f: h5py.File, name: str, data: np.ndarray) -> None:
         (lambda f: f[DATA].attrs.__setitem__("encoding", "bfloat16"), f"{DATA}: encoding bfloat16 is stored as uint16, got dtype int8"),
         (lambda f: f[DATA].attrs.__setitem__("encoding", "int4"), f"attribute {DATA}:encoding: 'int4' is not one of"),
         (lambda f: f.create_dataset("trainer/native/features_scale/layer_9", data=np.ones((8, 4), np.float32)),
-         "trainer/native/features_scale/layer_9: a scale dataset without an int8 map trainer/native/features/layer_9"),
+         "trainer/native/features_scale/layer_9: a scale dataset without a map trainer/native/features/layer_9 that needs it"),
     ],
 )
 def test_open_and_validate_reject_a_broken_scale_layout(int8_deptr_shard, tmp_path, edit, message):
@@ -361,7 +490,7 @@ def test_validate_rejects_scales_that_are_not_finite_and_positive(int8_deptr_sha
     with h5py.File(path, "r+") as f:
         f[SCALE][3, 5] = value
     errors = validate_shard(path)
-    assert errors == [f"{SCALE}: 1 int8 scales are not finite and > 0 (frame rows 3)"], errors
+    assert errors == [f"{SCALE}: 1 of its scales are not finite and > 0 (frame rows 3)"], errors
     with open_shard(path) as shard:  # the layout is fine: the open passes, the read of that frame fails
         trainer = shard.trainer("native")
         trainer.feature("layer_3", 2)
