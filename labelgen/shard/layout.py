@@ -21,7 +21,7 @@ import h5py
 import numpy as np
 
 from labelgen.errors import ConfigError
-from labelgen.shard.encoding import ENCODING_SIDES, FEATURE_ENCODING_DTYPES, SIDES, feature_scale_path, side_path
+from labelgen.shard.encoding import ENCODING_SIDES, FEATURE_ENCODING_DTYPES, SIDES, side_path
 from labelgen.profiles.registry import profile_names, profile_schema
 from schemas import GENERIC_PROFILE, load_schema
 

@@ -12,7 +12,8 @@ from pathlib import Path
 from labelgen.errors import ShardError
 from labelgen.shard.contents import content_errors, deep_errors
 from labelgen.shard.hdf5 import open_hdf5
-from labelgen.shard.layout import FEATURE_ENCODING_DTYPES, READ_ERRORS, feature_scale_path, structure_errors
+from labelgen.shard.encoding import FEATURE_ENCODING_DTYPES, feature_scale_path
+from labelgen.shard.layout import READ_ERRORS, structure_errors
 
 __all__ = ["FEATURE_ENCODING_DTYPES", "READ_ERRORS", "content_errors", "deep_errors", "feature_scale_path",
            "structure_errors", "validate_shard"]
