@@ -10,17 +10,23 @@ They are defined in this file only, never registered as teachers.
 
 Like one GPU, the simulated accelerator runs one "kernel" at a time, in a device thread of its
 own, back to back while any is queued: a depth call launches one kernel per frame of its window
-and waits for them, a segmenter call one; each calling thread is a stream and streams take
+and waits for them, a segmenter call one per frame it is handed (the frames a window finalises,
+in one call, as the sam2 adapter batches them); each calling thread is a stream and streams take
 turns kernel by kernel, so a segmenter call from the post-processing stage waits at most one
 depth kernel, as work from two host threads does on one GPU. The busy fraction printed is
 (nominal time of the kernels run) / (wall time of the sequence); in the serial engine it is the
 teachers' time in their calls over the wall time (in the overlapped one their calls also wait
-for each other's kernels, so that sum would count some time twice).
+for each other's kernels, so that sum would count some time twice). The overlapped engine is
+measured on two models of one device: **kernels** (the above: two threads' calls interleave
+kernel by kernel, as CUDA streams do) and **calls** (one call at a time, a lock around each:
+what a teacher that synchronises the device at its end, or a device without concurrent
+streams, gives); neither ever runs two kernels at once.
 
 On a generated 1920x1080 MOT sequence (JPEGs written with OpenCV, seqinfo.ini, gt.txt with
 >= 30 boxes per frame), with features layer_2..layer_4 stored as float16, it prints the busy
-fraction of the serial engine and of the overlapped one at 20 + 10 ms and at 10 + 5 ms per
-frame (depth per window frame + segmenter per frame), and their ratio, all in one run.
+fraction of the serial engine and of the overlapped one on both device models at 20 + 10 ms and
+at 10 + 5 ms per frame (depth per window frame + segmenter per frame), and the ratio of the
+one-call-at-a-time figure to the serial one, all in one run.
 
 ``--stages`` adds each engine stage's milliseconds per frame (wall / its thread's CPU; "starved":
 waiting for input, "blocked": waiting for room downstream); ``--profile`` a cProfile of the
@@ -64,6 +70,27 @@ FEATURES = {  # name -> (channels, h, w, stride) of VDA ViT-S at 518x924
 }
 
 
+class _FifoLock:
+    """A lock granted in the order it was asked for (``threading.Lock`` promises no order: the
+    thread that just released it often takes it again, which no device queue does)."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._queue: deque[object] = deque()
+
+    def __enter__(self) -> None:
+        me = object()
+        with self._cond:
+            self._queue.append(me)
+            while self._queue[0] is not me:
+                self._cond.wait()
+
+    def __exit__(self, *exc: object) -> None:
+        with self._cond:
+            self._queue.popleft()
+            self._cond.notify_all()
+
+
 class SimulatedAccelerator:
     """BENCHMARK-ONLY STAND-IN for one GPU. A device thread runs "kernels" back to back; each
     calling thread has its own stream (a FIFO of kernels), and streams take turns kernel by
@@ -76,8 +103,11 @@ class SimulatedAccelerator:
     device's next kernel (a GPU needs no CPU to run what is queued). ``busy`` adds up the
     kernels' durations."""
 
-    def __init__(self, streams: bool = True) -> None:
+    def __init__(self, streams: bool = True, whole_calls: bool = False) -> None:
         self._streams_take_turns = streams  # False: one queue, kernels in submission order
+        # True: a call's kernels run before any other call's (a lock around each call, taken in
+        # the order the calls come: a teacher that synchronises the device at its end)
+        self._call_lock = _FifoLock() if whole_calls else None
         self._cond = threading.Condition()
         self._streams: dict[int, deque[tuple[float, float, threading.Event]]] = {}  # (seconds, submitted, done)
         self._turn: deque[int] = deque()  # streams with kernels queued, in turn order
@@ -89,6 +119,13 @@ class SimulatedAccelerator:
         self._device.start()
 
     def run(self, kernels: list[float]) -> None:
+        if self._call_lock is None:
+            self._submit_and_wait(kernels)
+            return
+        with self._call_lock:
+            self._submit_and_wait(kernels)
+
+    def _submit_and_wait(self, kernels: list[float]) -> None:
         stream = threading.get_ident() if self._streams_take_turns else 0
         with self._cond:
             queued = self._streams.setdefault(stream, deque())
@@ -169,8 +206,18 @@ class SimulatedSegmenter(Segmenter):
         super().__init__()
         self.accelerator, self.seconds = accelerator, ms / 1000
 
+    def _segment_many(self, requests: list[SegmentRequest]) -> list[MaskSet]:
+        """One call for the frames a window finalises, as the sam2 adapter batches them
+        (``--segmenter sam2:batch=8``): one kernel per frame."""
+        self.accelerator.run([self.seconds] * len(requests))
+        return [self._masks(request) for request in requests]
+
     def _segment(self, request: SegmentRequest) -> MaskSet:
         self.accelerator.run([self.seconds])
+        return self._masks(request)
+
+    @staticmethod
+    def _masks(request: SegmentRequest) -> MaskSet:
         masks = []
         for i in range(len(request)):
             x0, y0, x1, y1 = own = request.box_region(i)
@@ -261,9 +308,9 @@ class Run:
 
 
 def label_once(seq: MotSequence, out: Path, depth_ms: float, seg_ms: float, overlap: bool, args: argparse.Namespace,
-               profile: bool = False) -> Run:
-    """Label ``seq`` once on a fresh simulated accelerator."""
-    accelerator = SimulatedAccelerator(streams=not args.one_queue)
+               profile: bool = False, whole_calls: bool = False) -> Run:
+    """Label ``seq`` once on a fresh simulated accelerator (``whole_calls``: one call at a time)."""
+    accelerator = SimulatedAccelerator(streams=not args.one_queue, whole_calls=whole_calls)
     depth = SimulatedDepth(accelerator, depth_ms, args.window, args.teacher_features)
     segmenter = SimulatedSegmenter(accelerator, seg_ms)
     config = RunConfig(features=tuple(FEATURES), profile=DefaultProfile(window=args.window, stride=args.stride))
@@ -324,27 +371,30 @@ def main() -> None:
             f"{args.teacher_features}); simulated accelerator (benchmark-only stand-in"
             f"{', one queue' if args.one_queue else ''})"
         )
-        print(f"{'depth+seg ms':<13} {'run':>3} {'serial busy':>12} {'overlapped busy':>16} {'ratio':>6} "
-              f"{'serial s':>9} {'overlap s':>10} {'CPU ms/frame':>13} {'idle gaps s':>12} {'load':>5}")
+        print("busy = the accelerator's kernels / wall time. Devices: 'kernels': calls from two threads share it kernel "
+              "by kernel (CUDA streams); 'calls': one call at a time (a lock around each call: a teacher that "
+              "synchronises at its end); the serial engine is the same on both")
+        print(f"{'depth+seg ms':<13} {'run':>3} {'serial':>7} {'overlap kernels':>16} {'overlap calls':>14} "
+              f"{'ratio':>6} {'serial s':>9} {'calls s':>8} {'CPU ms/frame':>13} {'idle gaps s':>12} {'load':>5}")
         nan = Run(float("nan"), float("nan"), float("nan"), float("nan"))
         for depth_ms, seg_ms in speeds:
             for repeat in range(args.repeats):
-                runs = {
-                    overlap: label_once(seq, Path(tmp) / "out.h5", depth_ms, seg_ms, overlap, args, args.profile and repeat == 0)
-                    for overlap in engines
-                }
-                serial, over = runs[False], runs.get(True, nan)
+                first = args.profile and repeat == 0
+                serial = label_once(seq, Path(tmp) / "out.h5", depth_ms, seg_ms, False, args, first)
+                kernels = label_once(seq, Path(tmp) / "out.h5", depth_ms, seg_ms, True, args, first) if len(engines) > 1 else nan
+                calls = (label_once(seq, Path(tmp) / "out.h5", depth_ms, seg_ms, True, args, first, whole_calls=True)
+                         if len(engines) > 1 else nan)
                 per_frame = 1000 / seq.num_frames
                 print(
-                    f"{f'{depth_ms:g}+{seg_ms:g}':<13} {repeat + 1:>3} {serial.busy:>12.3f} {over.busy:>16.3f} "
-                    f"{over.busy / serial.busy:>6.2f} {serial.wall:>9.2f} {over.wall:>10.2f} "
-                    f"{f'{serial.cpu * per_frame:.0f}/{over.cpu * per_frame:.0f}':>13} "
-                    f"{f'{serial.idle_between:.2f}/{over.idle_between:.2f}':>12} {os.getloadavg()[0]:>5.1f}",
+                    f"{f'{depth_ms:g}+{seg_ms:g}':<13} {repeat + 1:>3} {serial.busy:>7.3f} {kernels.busy:>16.3f} "
+                    f"{calls.busy:>14.3f} {calls.busy / serial.busy:>6.2f} {serial.wall:>9.2f} {calls.wall:>8.2f} "
+                    f"{f'{serial.cpu * per_frame:.0f}/{calls.cpu * per_frame:.0f}':>13} "
+                    f"{f'{serial.idle_between:.2f}/{calls.idle_between:.2f}':>12} {os.getloadavg()[0]:>5.1f}",
                     flush=True,
                 )
                 if args.stages:
-                    for overlap, result in runs.items():
-                        print(f"    {'overlapped' if overlap else 'serial':<10} ms/frame wall/cpu: {result.stages}")
+                    for label, result in (("serial", serial), ("kernels", kernels), ("calls", calls)):
+                        print(f"    {label:<10} ms/frame wall/cpu: {result.stages}")
 
 
 if __name__ == "__main__":
