@@ -8,10 +8,17 @@ depth PNGs, instance-map PNGs, ``--people`` walkers, >= 300 frames), in one run 
   float32), in as many threads as the engine decodes with, nothing else;
 * **the pipeline**: ``labelgen``'s label job (``run_dataset``, window 8 stride 4) with
   ``--depth file`` and each stand-in segmenter, frames per second and its ratio to decode only;
-* **peak RSS** of the job in a fresh child process at ``--frames`` and at 4x as many frames
-  (the same files repeated): labels only, ``--save-depth``, and with features layer_2..layer_4
-  stored too (the simulated VDA-S-shaped teacher of ``bench_overlap.py``, at 0 ms per frame,
-  with ``--save-depth``). It must not grow with the sequence's length.
+* **as whole processes**: ``labelgen run --depth file --segmenter box`` from its start to its
+  exit (imports, discovery, fingerprints, the job, the shard) against a process that imports
+  only the decoder and decodes the same files; whether the run imported torch (a run whose
+  teachers need none must not), and how long importing ``labelgen.cli`` takes; ``--pairs`` runs
+  of each in turn, the median ratio of the pairs printed with its range;
+* **peak RSS** of the job in a fresh child process (it inherits the environment: glibc's
+  ``MALLOC_*`` settings apply) at ``--frames`` and at ``--rss-lengths``
+  times as many frames (the same files repeated; default 1, 4, 16: 300, 1200, 4800 frames):
+  labels only, ``--save-depth``, and with features layer_2..layer_4 stored too (the simulated
+  VDA-S-shaped teacher of ``bench_overlap.py``, at 0 ms per frame, with ``--save-depth``). It
+  must not grow with the sequence's length.
 
 Run: ``python benchmarks/bench_standins.py [--frames 300] [--data DIR] [--no-rss]``
 (``--data`` keeps the generated sequence between runs).
@@ -24,6 +31,7 @@ import json
 import os
 import resource
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -126,6 +134,65 @@ def pipeline(data: Path, out: Path, segmenter: str) -> float:
     return summary.frames / (time.perf_counter() - start)
 
 
+# -- whole processes ------------------------------------------------------------------------------
+
+_DECODE_PROCESS = """
+import sys, time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+import cv2
+from labelgen.mot.images import load_rgb
+seq, workers = Path(sys.argv[1]), int(sys.argv[2])
+paths = sorted((seq / "img1").glob("*.jpg"))
+size = None
+def one(path):
+    load_rgb(path)
+    cv2.imread(str(seq / "depth" / (path.stem + ".png")), cv2.IMREAD_UNCHANGED).astype("float32")
+with ThreadPoolExecutor(workers) as pool:
+    list(pool.map(one, paths))
+"""
+
+_RUN_PROCESS = """
+import sys
+from labelgen.cli import main
+try:
+    main(sys.argv[1:], standalone_mode=False)
+finally:
+    print("torch imported:", "torch" in sys.modules, file=sys.stderr)
+"""
+
+
+def whole_process(cmd: list[str]) -> tuple[float, str]:
+    start = time.perf_counter()
+    done = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    seconds = time.perf_counter() - start
+    if done.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd[:4])} ... exited {done.returncode}:\n{done.stderr[-2000:]}")
+    return seconds, done.stderr
+
+
+def whole_processes(data: Path, seq_dir: Path, out: Path, pairs: int) -> None:
+    frames = Sequence.open(seq_dir).num_frames
+    run = [sys.executable, "-c", _RUN_PROCESS, "run", str(data), "--out", str(out), "--depth", "file", "--segmenter",
+           "box", "--sequences", NAME, "--force", "--decode-workers", str(DECODE_WORKERS)]
+    decode = [sys.executable, "-c", _DECODE_PROCESS, str(seq_dir), str(DECODE_WORKERS)]
+    runs, decodes, ratios = [], [], []
+    torch_line = ""
+    for _ in range(pairs):  # in turn, pair by pair, so that a drift of the machine's speed cancels out
+        decodes.append(whole_process(decode)[0])
+        seconds, stderr = whole_process(run)
+        runs.append(seconds)
+        ratios.append(decodes[-1] / seconds)
+        torch_line = next((line for line in stderr.splitlines() if line.startswith("torch imported:")), "torch imported: ?")
+    imports = min(whole_process([sys.executable, "-c", "import labelgen.cli"])[0] for _ in range(pairs))
+    bare = min(whole_process([sys.executable, "-c", "pass"])[0] for _ in range(pairs))
+    run_s, decode_s = statistics.median(runs), statistics.median(decodes)
+    print(f"as whole processes (median of {pairs} pairs): labelgen run --depth file --segmenter box {run_s:.2f} s "
+          f"({frames / run_s:.1f} frames/s), decoding the same files {decode_s:.2f} s "
+          f"({frames / decode_s:.1f} frames/s): ratio {statistics.median(ratios):.2f} "
+          f"({min(ratios):.2f}-{max(ratios):.2f}); {torch_line}; importing labelgen.cli {imports - bare:.2f} s", flush=True)
+
+
 # -- peak RSS, in a child process per measurement ------------------------------------------------
 
 
@@ -187,6 +254,8 @@ def main() -> None:
     parser.add_argument("--segmenters", default=",".join(SEGMENTERS))
     parser.add_argument("--repeats", type=int, default=3, help="runs per figure (the best is printed)")
     parser.add_argument("--no-rss", action="store_true", help="skip the peak-memory runs")
+    parser.add_argument("--pairs", type=int, default=5, help="whole-process runs of each command, in turn (the median is printed)")
+    parser.add_argument("--rss-lengths", default="1,4,16", help="sequence lengths of the peak-memory runs, in --frames")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -219,19 +288,22 @@ def main() -> None:
                 with_masks = max(decode_only(seq_dir, masks=True) for _ in range(args.repeats))
                 print(f"{'  (+ masks)':<12} {'':>9} {with_masks:>12.1f} {fps / with_masks:>6.2f}  "
                       "decode only including the instance-map PNGs the file segmenter reads", flush=True)
+        whole_processes(data, seq_dir, Path(tmp) / "whole", args.pairs)
         if args.no_rss:
             return
-        longer = repeated(seq_dir, 4, Path(tmp) / "long")
+        lengths = [int(v) for v in args.rss_lengths.split(",")]
+        sequences = [seq_dir if k == 1 else repeated(seq_dir, k, Path(tmp) / f"long{k}") for k in lengths]
         print()
-        print(f"{'peak RSS (MB)':<40} {seq.num_frames:>7} {4 * seq.num_frames:>7} {'growth':>7}")
+        print(f"{'peak RSS (MB)':<40} " + " ".join(f"{k * seq.num_frames:>7}" for k in lengths)
+              + f" {'growth':>7}  (first to last length)")
         for label, save_depth, features in (
             ("labels only (file + box)", False, False),
             ("--save-depth (file + box)", True, False),
             ("features layer_2..4 + --save-depth", True, True),
         ):
-            short = peak_rss(seq_dir, Path(tmp) / "rss", save_depth, features)
-            long = peak_rss(longer, Path(tmp) / "rss", save_depth, features)
-            print(f"{label:<40} {short:>7.0f} {long:>7.0f} {100 * (long / short - 1):>6.1f}%", flush=True)
+            peaks = [peak_rss(s, Path(tmp) / "rss", save_depth, features) for s in sequences]
+            print(f"{label:<40} " + " ".join(f"{p:>7.0f}" for p in peaks) + f" {100 * (peaks[-1] / peaks[0] - 1):>6.1f}%",
+                  flush=True)
 
 
 if __name__ == "__main__":

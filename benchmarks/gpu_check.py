@@ -16,7 +16,9 @@ boxes per frame (synthetic frames; the speed of the networks does not depend on 
   on the same sequence with the same teachers (decode, stitching, segmentation, labels, shard
   writing with the features), labels on the host (numpy) and on the device (``labels_on="device"``:
   depth and masks stay on the GPU), with the ratio pipeline / teachers-only frames/s, i.e. how
-  busy the pipeline keeps the teachers, and how far the two label paths differ.
+  busy the pipeline keeps the teachers, and how far the two label paths differ; and the pipeline
+  with ``--profile deptr-mot`` (the DepTR-MOT trainer's conventions, per training clip, at the
+  trainer input 480 x 2048, loss-ready maps stored).
 
 Nothing is downloaded. ``--cpu-smoke`` runs the same code path on the CPU at tiny sizes (tiny
 SAM 2 config of the tests, a few 200 x 120 frames) to check this script itself; without CUDA and
@@ -243,7 +245,7 @@ def pipeline_rows(sizes: Sizes, device: str, tmp: Path, smoke: bool, repeats: in
     from labelgen.labels import compute_labels
     from labelgen.labels_torch import compute_labels_torch
     from labelgen.mot import Sequence
-    from labelgen.pipeline import DefaultProfile, RunConfig, label_sequence
+    from labelgen.pipeline import DefaultProfile, DeptrMotProfile, RunConfig, label_sequence
     from labelgen.windows import plan_label_windows
     from teachers.base import MaskSet, WindowInput
     from teachers.segment.sam2 import Sam2Segmenter
@@ -411,8 +413,29 @@ def pipeline_rows(sizes: Sizes, device: str, tmp: Path, smoke: bool, repeats: in
         where = "numpy on the CPU" if labels_on == "host" else f"torch on {device}, depth and masks kept there"
         return Row(f"pipeline, labels on {labels_on}", f"{seq_text}, 3 maps stored, {where}", fps, gpu.peak(), note)
 
+    def deptr_row() -> Row:
+        """--profile deptr-mot: the trainer's conventions, per training clip, loss-ready maps stored."""
+        depth = teachers.get(pipeline_mode)
+        segmenter = segmenters.get(sizes.sam_batch)
+        if depth is None or segmenter is None:
+            raise RuntimeError("needs the vda and sam2 teachers")
+        trainer_input = "native" if smoke else "480x2048"
+        config = RunConfig(depth=f"vda:checkpoint={checkpoint}", segmenter=f"sam2:model={model_dir}",
+                           profile=DeptrMotProfile(trainer_inputs=(trainer_input,), feature_format="loss-ready",
+                                                   **({"clip_length": 3, "clip_interval": 2} if smoke else {})))
+        out = tmp / "shards-deptr"
+        out.mkdir(exist_ok=True)
+        gpu.reset()
+        start = time.perf_counter()
+        result = label_sequence(seq, depth, segmenter, config, out / "GPU-CHECK-01.h5")
+        gpu.sync()
+        fps = sizes.frames / (time.perf_counter() - start)
+        return Row("pipeline, --profile deptr-mot", f"{sizes.frames} frames, clips of {config.profile.clip_length}, "
+                   f"trainer input {trainer_input}, loss-ready maps", fps, gpu.peak(), f"{result.instances} instances")
+
     for labels_on in ("host", "device"):
         attempt(f"pipeline, labels on {labels_on}", "", lambda labels_on=labels_on: pipeline_row(labels_on))
+    attempt("pipeline, --profile deptr-mot", "", deptr_row)
     return ok
 
 
