@@ -7,7 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, ClassVar, Mapping, Sequence
 
 import numpy as np
 
@@ -91,7 +91,29 @@ class FeatureMap:
 
 
 @dataclass
-class WindowInput:
+class _FrameClip:
+    """Frames handed to a depth teacher in one call: T images and their paths and frame numbers."""
+
+    _IMAGES: ClassVar[tuple[tuple[str | int | None, ...], Any]]  # (shape with "T", dtype) of ``images``
+
+    images: np.ndarray
+    image_paths: Sequence[Path]
+    frames: Sequence[int]
+    sequence_dir: Path
+
+    def __post_init__(self) -> None:
+        dims: dict[str, int] = {}
+        name = type(self).__name__
+        check_array(f"{name}.images", self.images, *self._IMAGES, dims)
+        if len(self.image_paths) != dims["T"] or len(self.frames) != dims["T"]:
+            raise ValueError(
+                f"{name}: expected {dims['T']} image_paths and frames, "
+                f"got {len(self.image_paths)} and {len(self.frames)}"
+            )
+
+
+@dataclass
+class WindowInput(_FrameClip):
     """A window of T consecutive frames of one sequence.
 
     ``images`` is (T, H, W, 3) uint8 RGB; ``image_paths`` and ``frames`` (gt frame numbers)
@@ -100,23 +122,11 @@ class WindowInput:
     teacher that keeps pixels past its return copies them.
     """
 
-    images: np.ndarray
-    image_paths: Sequence[Path]
-    frames: Sequence[int]
-    sequence_dir: Path
-
-    def __post_init__(self) -> None:
-        dims: dict[str, int] = {}
-        check_array("WindowInput.images", self.images, ("T", None, None, 3), np.uint8, dims)
-        if len(self.image_paths) != dims["T"] or len(self.frames) != dims["T"]:
-            raise ValueError(
-                f"WindowInput: expected {dims['T']} image_paths and frames, "
-                f"got {len(self.image_paths)} and {len(self.frames)}"
-            )
+    _IMAGES = (("T", None, None, 3), np.uint8)
 
 
 @dataclass
-class TrainerClip:
+class TrainerClip(_FrameClip):
     """A clip of T frames exactly as a detector trainer feeds them to its depth teacher.
 
     ``images`` is (T, 3, H, W) float32 RGB in [0, 1]: the trainer's input frames, already
@@ -125,19 +135,7 @@ class TrainerClip:
     (:meth:`DepthTeacher.predict_trainer_clip`).
     """
 
-    images: np.ndarray
-    image_paths: Sequence[Path]
-    frames: Sequence[int]
-    sequence_dir: Path
-
-    def __post_init__(self) -> None:
-        dims: dict[str, int] = {}
-        check_array("TrainerClip.images", self.images, ("T", 3, None, None), np.float32, dims)
-        if len(self.image_paths) != dims["T"] or len(self.frames) != dims["T"]:
-            raise ValueError(
-                f"TrainerClip: expected {dims['T']} image_paths and frames, "
-                f"got {len(self.image_paths)} and {len(self.frames)}"
-            )
+    _IMAGES = (("T", 3, None, None), np.float32)
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath, PureWindowsPath
-from typing import Mapping
+from typing import Callable, Mapping
 
 from labelgen.errors import DataError
 from labelgen.mot.naming import unsafe_component
@@ -115,26 +115,22 @@ def read_seqinfo(path: Path) -> SeqInfo:
             raise DataError(f"{key}={raw!r} is too large (at most {maximum})", path, line)
         return value
 
-    name = section["name"].strip()
-    reason = unsafe_component(name) if name else None
-    if reason is not None:
-        raise DataError(
-            f"name={name!r} is not a single safe file name: {reason} (shards are named after the sequence folder; "
-            "fix or remove the name)",
-            path, lines.get("name"),
-        )
-    im_dir = section["imDir"].strip()
-    reason = check_image_dir(im_dir)
-    if reason is not None:
-        raise DataError(
-            f"imDir={im_dir!r} {reason}: it must name a folder inside the sequence folder (a relative path "
-            "without '..', such as img1)",
-            path, lines.get("imDir"),
-        )
-    ext = section["imExt"].strip()
-    reason = unsafe_component(ext.lstrip(".")) if ext.lstrip(".") else "it is empty"
-    if reason is not None:
-        raise DataError(f"imExt={ext!r} is not a file extension: {reason}", path, lines.get("imExt"))
+    def path_part(key: str, check: Callable[[str], str | None], message: str) -> str:
+        """The value of ``key``, or a DataError on its line: ``message`` with {value} and {reason}."""
+        value = section[key].strip()
+        reason = check(value)
+        if reason is not None:
+            raise DataError(message.format(value=f"{key}={value!r}", reason=reason), path, lines.get(key))
+        return value
+
+    name = path_part("name", lambda v: unsafe_component(v) if v else None,
+                     "{value} is not a single safe file name: {reason} (shards are named after the sequence folder; "
+                     "fix or remove the name)")
+    im_dir = path_part("imDir", check_image_dir,
+                       "{value} {reason}: it must name a folder inside the sequence folder (a relative path "
+                       "without '..', such as img1)")
+    ext = path_part("imExt", lambda v: unsafe_component(v.lstrip(".")) if v.lstrip(".") else "it is empty",
+                    "{value} is not a file extension: {reason}")
     return SeqInfo(
         name=name,
         im_dir=im_dir,
