@@ -92,20 +92,27 @@ def ray_cluster():
         faulthandler.cancel_dump_traceback_later()
 
 
-def _driver(ray: object, args: list[str], timeout: float = 180) -> subprocess.CompletedProcess:
+def _start_driver(ray: object, args: list[str]) -> subprocess.Popen:
     """``labelgen run ARGS`` in its own process, a second driver of the test's cluster (as a job
-    joins a multi-node cluster: --ray-address host:port, the runtime env at the job's start);
-    stopped by its pid whatever happens."""
+    joins a multi-node cluster: --ray-address host:port, the runtime env at the job's start)."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
-    proc = subprocess.Popen([sys.executable, "-m", "labelgen", "run", *args, "--executor", "ray",
+    return subprocess.Popen([sys.executable, "-m", "labelgen", "run", *args, "--executor", "ray",
                              "--ray-address", ray.gcs_address, "--cpus-per-worker", "1"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=TESTS.parent)
+
+
+def _finish(proc: subprocess.Popen, timeout: float = 180) -> subprocess.CompletedProcess:
+    """The driver's exit and output; stopped by its pid whatever happens."""
     try:
         output, _ = proc.communicate(timeout=timeout)
     finally:
         proc.kill()
         proc.wait(10)
     return subprocess.CompletedProcess(proc.args, proc.returncode, output)
+
+
+def _driver(ray: object, args: list[str], timeout: float = 180) -> subprocess.CompletedProcess:
+    return _finish(_start_driver(ray, args), timeout)
 
 
 def _contents(path: Path) -> dict:
@@ -273,6 +280,36 @@ def test_a_sequence_whose_workers_keep_dying_fails_after_its_retries(ray_cluster
     states = {s["name"]: s for s in json.loads(status.output)["sequences"]}
     assert states["D-B"]["state"] == "done" and states["D-A"]["state"] == "failed"
     assert "its Ray worker died" in states["D-A"]["detail"] and "attempt 1" in states["D-A"]["detail"]
+
+
+def test_two_drivers_on_one_out_label_each_sequence_once_and_status_shows_all_done(ray_cluster, tmp_path):
+    """Two jobs started together on one cluster and one --out (--wait: a shard the other is writing
+    is waited for, then found current): both exit 0, each sequence is done by exactly one of them,
+    the shards are complete, and `labelgen status` says every sequence is done."""
+    names = ["T-A", "T-B", "T-C", "T-D"]
+    root = _make_root(tmp_path / "data", [(name, 8) for name in names])  # >= 1.6 s each: the two jobs overlap
+    args = ["--depth", "file", "--segmenter", "sleepy_teachers.segment:SleepySegmenter:seconds=0.2",
+            "--window", "4", "--stride", "2"]
+    env = _runtime_env(tmp_path / "env.json", {"py_modules": [str(TESTS / "sleepy_teachers")]})
+    out = tmp_path / "out"
+    drivers = [_start_driver(ray_cluster, [str(root), "--out", str(out), *args, "--workers", "1", "--wait",
+                                           "--ray-runtime-env", str(env), "--summary-json", str(tmp_path / f"{k}.json")])
+               for k in range(2)]
+    results = [_finish(proc) for proc in drivers]
+    assert [r.returncode for r in results] == [0, 0], "\n".join(r.stdout for r in results)
+    done_by, meanwhile = {name: [] for name in names}, 0
+    for k in range(2):
+        for record in json.loads((tmp_path / f"{k}.json").read_text())["results"]:
+            assert record["status"] in ("done", "skipped"), record
+            if record["status"] == "done":
+                done_by[record["name"]].append(k)
+            meanwhile += "written by another run meanwhile" in record["reason"]
+    assert all(len(who) == 1 for who in done_by.values()), done_by
+    assert meanwhile >= 1  # one job waited for a shard the other was writing: they did overlap
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".labelgen")) == [f"{n}.h5" for n in names]
+    status = CliRunner().invoke(main, ["status", str(root), "--out", str(out), *args, "--json"])
+    assert status.exit_code == 0, status.output
+    assert {s["name"]: s["state"] for s in json.loads(status.output)["sequences"]} == {n: "done" for n in names}
 
 
 def test_the_example_plugin_reaches_the_workers_through_the_runtime_env(ray_cluster, tmp_path, monkeypatch):
