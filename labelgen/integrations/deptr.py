@@ -108,10 +108,16 @@ class DeptrBatch(NamedTuple):
     depth_fea: list[torch.Tensor | None] | None
 
     def to(self, device: torch.device | str, non_blocking: bool = False) -> "DeptrBatch":
-        """The batch with every tensor on ``device`` (strings stay as they are)."""
+        """The batch with every tensor on ``device`` (strings stay as they are). A tensor held twice
+        (``depths[i]`` is ``targets[i]["depth"]``) is moved once and stays shared."""
+        moved: dict[int, torch.Tensor] = {}
 
         def move(value: Any) -> Any:
-            return value.to(device, non_blocking=non_blocking) if isinstance(value, torch.Tensor) else value
+            if not isinstance(value, torch.Tensor):
+                return value
+            if id(value) not in moved:
+                moved[id(value)] = value.to(device, non_blocking=non_blocking)
+            return moved[id(value)]
 
         return DeptrBatch(
             move(self.images),

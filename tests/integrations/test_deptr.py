@@ -125,8 +125,8 @@ def test_collate_without_images_or_features(deptr_parity_shard: Path) -> None:
 def test_batch_to_moves_every_tensor_and_keeps_the_rest(raw: DeptrClipDataset) -> None:
     """``DeptrBatch.to``: every tensor of the batch (images, each target's tensors, depths, the
     loaded feature maps) on the device, shapes and dtypes kept, the rest (strings, numbers, the
-    unloaded map's None) as it was, the batch itself unchanged. The "meta" device makes the move
-    visible without a GPU."""
+    unloaded map's None) as it was, the batch itself unchanged, a tensor held twice moved once.
+    The "meta" device makes the move visible without a GPU."""
     batch = collate([raw[0], raw[1]])
     moved = batch.to(torch.device("meta"), non_blocking=True)
 
@@ -148,6 +148,8 @@ def test_batch_to_moves_every_tensor_and_keeps_the_rest(raw: DeptrClipDataset) -
     assert tensors == 8 * 9  # per target: boxes, labels, image_id, area, iscrowd, orig_size, depth, depth_valid, track_ids
     for before, after in zip(batch.depths, moved.depths):
         same_but_meta(before, after)
+    # depths[i] is targets[i]["depth"] in the batch: moved once, still one tensor on the device
+    assert all(d is t["depth"] for d, t in zip(moved.depths, moved.targets))
     assert len(moved.depth_fea) == 4 and batch.depth_fea[0] is None and moved.depth_fea[0] is None
     for before, after in zip(batch.depth_fea[1:], moved.depth_fea[1:]):
         same_but_meta(before, after)
