@@ -26,10 +26,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from labelgen.integrations.deptr import DeptrClipDataset
+from labelgen.integrations.deptr import FEATURE_GROUPS, DeptrClipDataset
 from labelgen.mot.images import load_rgb
 from labelgen.pipeline import DeptrMotProfile, RunConfig, run_dataset
-from labelgen.profiles.deptr_trainer import trainer_frames
+from labelgen.errors import ConfigError
+from labelgen.profiles.deptr_trainer import check_input_name, trainer_frames
 from labelgen.synthetic import make_demo_sequence
 
 NAME = "CLIPS-1080"
@@ -82,7 +83,8 @@ def measure(path: Path, image_root: Path, trainer_input: str, repeats: int) -> d
     decode, images = timed(lambda: [np.stack([load_rgb(Path(idx.image_paths[r]), idx.shard.image_size) for r in c])
                                     for c in rows], repeats)
     stretch, _ = timed(lambda: [torch.from_numpy(trainer_frames(frames, idx.input_hw)) for frames in images], repeats)
-    features, _ = timed(lambda: [[opened.features("aligned", n, c) for n in dataset.layers] for c in rows], repeats)
+    group = FEATURE_GROUPS[dataset.features]
+    features, _ = timed(lambda: [[opened.features(group, n, c) for n in dataset.layers] for c in rows], repeats)
     no_parts = DeptrClipDataset(path, image_root=image_root, trainer_input=trainer_input, images=False, features=None)
     targets, _ = timed(lambda: [no_parts[i] for i in range(clips)], repeats)
     dataset.close()
@@ -93,21 +95,34 @@ def measure(path: Path, image_root: Path, trainer_input: str, repeats: int) -> d
             "bytes": path.stat().st_size}
 
 
+def _size(text: str) -> tuple[int, int]:
+    width, _, height = text.partition("x")
+    if not (width.isdigit() and height.isdigit() and min(int(width), int(height)) >= 16):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected WxH in pixels, at least 16 a side, e.g. 1920x1080")
+    return int(width), int(height)
+
+
+def _trainer_input(text: str) -> str:
+    try:
+        return check_input_name(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=12)
     parser.add_argument("--data", type=Path, help="keep the sequence and shards here (default: a temp dir)")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--image-size", default="1920x1080", help="WxH of the generated JPEGs (default 1920x1080)")
-    parser.add_argument("--trainer-input", default="480x2048", help="HxW the clips are read at (default 480x2048)")
+    parser.add_argument("--image-size", default="1920x1080", type=_size, help="WxH of the generated JPEGs (default 1920x1080)")
+    parser.add_argument("--trainer-input", default="480x2048", type=_trainer_input, help="HxW the clips are read at (default 480x2048)")
     parser.add_argument("--step-ms", type=float, default=STEP_MS_PER_FRAME,
                         help="D-FINE-L training step per frame at 480x2048 (default: the estimate in this file)")
     args = parser.parse_args()
-    image_size = tuple(int(v) for v in args.image_size.split("x"))
     torch.set_num_threads(1)  # one DataLoader worker: one thread
     with tempfile.TemporaryDirectory() as tmp:
-        image_root, shards = make_shards(args.data or Path(tmp), args.frames, image_size, args.trainer_input)
-        print(f"{NAME}: {args.frames} frames {args.image_size} JPEG -> trainer input {args.trainer_input}, loss-ready layer_2..4; one "
+        image_root, shards = make_shards(args.data or Path(tmp), args.frames, args.image_size, args.trainer_input)
+        print(f"{NAME}: {args.frames} frames {'x'.join(map(str, args.image_size))} JPEG -> trainer input {args.trainer_input}, loss-ready layer_2..4; one "
               f"process, one thread (a DataLoader worker); best of {args.repeats}; CPU count {os.cpu_count()}")
         print(f"{'features stored':<20} {'clips/s':>8} {'ms/clip':>8} {'decode':>7} {'stretch':>8} {'features':>9} "
               f"{'targets':>8} {'shard MB':>9}")

@@ -137,14 +137,13 @@ def pipeline(data: Path, out: Path, segmenter: str) -> float:
 # -- whole processes ------------------------------------------------------------------------------
 
 _DECODE_PROCESS = """
-import sys, time
+import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 import cv2
 from labelgen.mot.images import load_rgb
 seq, workers = Path(sys.argv[1]), int(sys.argv[2])
 paths = sorted((seq / "img1").glob("*.jpg"))
-size = None
 def one(path):
     load_rgb(path)
     cv2.imread(str(seq / "depth" / (path.stem + ".png")), cv2.IMREAD_UNCHANGED).astype("float32")
@@ -243,6 +242,16 @@ def peak_rss(seq_dir: Path, out: Path, save_depth: bool, features: bool) -> floa
     return json.loads(done.stdout.strip().splitlines()[-1])["rss_mb"]
 
 
+def _lengths(text: str) -> list[int]:
+    try:
+        lengths = [int(v) for v in text.split(",")]
+    except ValueError:
+        lengths = []
+    if not lengths or min(lengths) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated whole numbers >= 1, e.g. 1,4,16")
+    return lengths
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=300)
@@ -255,7 +264,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="runs per figure (the best is printed)")
     parser.add_argument("--no-rss", action="store_true", help="skip the peak-memory runs")
     parser.add_argument("--pairs", type=int, default=5, help="whole-process runs of each command, in turn (the median is printed)")
-    parser.add_argument("--rss-lengths", default="1,4,16", help="sequence lengths of the peak-memory runs, in --frames")
+    parser.add_argument("--rss-lengths", default="1,4,16", type=_lengths,
+                        help="sequence lengths of the peak-memory runs, in --frames (comma-separated whole numbers)")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -291,7 +301,7 @@ def main() -> None:
         whole_processes(data, seq_dir, Path(tmp) / "whole", args.pairs)
         if args.no_rss:
             return
-        lengths = [int(v) for v in args.rss_lengths.split(",")]
+        lengths = args.rss_lengths
         sequences = [seq_dir if k == 1 else repeated(seq_dir, k, Path(tmp) / f"long{k}") for k in lengths]
         print()
         print(f"{'peak RSS (MB)':<40} " + " ".join(f"{k * seq.num_frames:>7}" for k in lengths)
